@@ -1,0 +1,53 @@
+"""The reference-trajectory contract that every manoeuvre, CSV file and env shares."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RefSample:
+    """Reference samples at N times. ENU world, FLU body, SI units, relative to the start point.
+
+    pos, vel, acc: (N, 3) in m, m/s, m/s^2.   quat: (N, 4) (w, x, y, z), body FLU -> world ENU.
+    rates: (N, 3) body rates p, q, r in rad/s.   yaw: (N,) ENU heading in rad.
+    """
+
+    t: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    quat: np.ndarray
+    rates: np.ndarray
+    yaw: np.ndarray
+
+
+class Reference:
+    """A time-indexed target. Subclasses implement `_sample` for t already clipped to [0, duration].
+
+    `sample(t)` takes a scalar or an array of times in seconds and always returns (N, ...) arrays.
+    Outside [0, duration] the reference holds its end points (every manoeuvre starts and ends at
+    hover), so look-ahead past the end is well defined. Velocity, acceleration and rates are zero
+    outside the interval.
+    """
+
+    name: str = "reference"
+    duration: float = 0.0
+
+    def sample(self, t) -> RefSample:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tc = np.clip(t, 0.0, self.duration)
+        s = self._sample(tc)
+        outside = (t < 0.0) | (t > self.duration)
+        if outside.any():
+            vel, acc, rates = s.vel.copy(), s.acc.copy(), s.rates.copy()
+            vel[outside] = 0.0
+            acc[outside] = 0.0
+            rates[outside] = 0.0
+            s = RefSample(t, s.pos, vel, acc, s.quat, rates, s.yaw)
+        return s
+
+    def _sample(self, t: np.ndarray) -> RefSample:  # pragma: no cover - abstract
+        raise NotImplementedError
