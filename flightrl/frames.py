@@ -9,6 +9,8 @@ All functions accept a single item (shape (4,), (3,), (3, 3)) or a batch with le
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # v_enu = ENU_FROM_NED @ v_ned ; v_flu = FLU_FROM_FRD @ v_frd (both are their own inverse).
@@ -189,3 +191,29 @@ def _rotmat_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
             [-st, sf * ct, cf * ct],
         ]
     )
+
+
+_H = math.sqrt(0.5)
+
+
+def enu_flu_quat_from_ned_euler(phi: float, theta: float, psi: float) -> tuple[float, ...]:
+    """Body-FLU -> ENU quaternion (w, x, y, z), w >= 0, from JSBSim's NED/FRD Euler angles (rad).
+
+    Scalar fast path for the simulator's hot loop: q = q(ENU<-NED) * q(NED<-FRD) * q(FRD<-FLU),
+    where ENU<-NED is a half turn about (1, 1, 0)/sqrt(2) and FRD<-FLU a half turn about x.
+    """
+    cf, sf = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    ct, st = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cp, sp = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    w = cf * ct * cp + sf * st * sp
+    x = sf * ct * cp - cf * st * sp
+    y = cf * st * cp + sf * ct * sp
+    z = cf * ct * sp - sf * st * cp
+    # (0, h, h, 0) * (w, x, y, z) * (0, 1, 0, 0), expanded.
+    qw = -_H * (w + z)
+    qx = -_H * (x + y)
+    qy = _H * (y - x)
+    qz = _H * (z - w)
+    if qw < 0.0:
+        return -qw, -qx, -qy, -qz
+    return qw, qx, qy, qz

@@ -1,0 +1,310 @@
+"""`FlightEnv`: one Gymnasium environment for every aircraft x manoeuvre x wind combination.
+
+Observation (float32, flat `Box`; every vector is in the body FLU frame unless said otherwise):
+
+    index         size  content
+    0:3           3     position error R^T (p - p_ref), m
+    3:6           3     velocity error R^T (v - v_ref), m/s
+    6:15          9     attitude R (body -> world ENU), row-major: gives the gravity direction
+    15:21         6     attitude error R_ref^T R, first two columns (the 6-D representation)
+    21:24         3     body-rate error w - w_ref, rad/s
+    24:24+A       A     previous action (A = number of controls)
+    24+A:24+A+3K  3K    look-ahead: R^T (p_ref(t + k h) - p) for k = 1..K, h = lookahead_s / K, m
+    then          R     (helicopters) rotor speed / nominal - 1
+
+Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
+range (see `AircraftSpec.controls`). Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
+raises `ValueError`; a list or any real dtype is converted to float64.
+
+Reward per step: `alive - sum_i w_i c_i` with the quadratic costs c_i in `info["reward_terms"]`:
+pos |e_p|^2, vel |e_v|^2, att (1 - <q, q_ref>^2), rate |e_w|^2, action |a|^2, smooth |a - a_prev|^2.
+A crash subtracts `crash_penalty` once.
+
+Episode end: `terminated` only for a crash (`info["termination"]`: nan, ground contact, extreme
+body rate, extreme speed, or position error beyond `max_pos_error`); `truncated` only when the
+time limit or the reference ends. Never both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from flightrl import frames
+from flightrl.aircraft import AircraftSpec, get_aircraft
+from flightrl.manoeuvres import Reference
+from flightrl.sim import InitialState, Simulator
+from flightrl.wind import make_wind
+
+
+@dataclass
+class RewardWeights:
+    """Weights of the per-step quadratic costs and the alive bonus (per agent step)."""
+
+    alive: float = 1.0
+    pos: float = 1.0
+    vel: float = 0.05
+    att: float = 0.5
+    rate: float = 0.01
+    action: float = 0.02
+    smooth: float = 0.1
+    crash_penalty: float = 10.0
+
+
+@dataclass
+class InitRanges:
+    """Random initial offsets around the reference's start, drawn from `np_random`.
+
+    Each is a magnitude bound: a uniformly random direction scaled by U(0, bound).
+    pos m, att deg (rotation about a random axis), vel m/s, rates rad/s."""
+
+    pos: float = 0.5
+    att: float = 10.0
+    vel: float = 0.2
+    rates: float = 0.2
+
+
+@dataclass
+class EnvConfig:
+    """Everything that defines an environment. Sim rate must be a multiple of the agent rate."""
+
+    aircraft: str = "quadrotor"
+    manoeuvre: str = "hover"
+    wind: str = "calm"
+    agent_hz: float = 50.0
+    sim_hz: float = 500.0
+    episode_s: float | None = None  # None: lead_in_s + the reference's duration
+    lead_in_s: float = 0.0  # hover at the start point before the reference starts
+    lookahead: int = 5
+    lookahead_s: float = 0.5
+    origin_agl: float = 2.0  # m, height of the start point above the ground
+    max_pos_error: float = 3.0  # m, beyond this the episode is terminated
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    init: InitRanges = field(default_factory=InitRanges)
+
+    def validate(self) -> None:
+        if not (self.agent_hz > 0 and self.sim_hz > 0):
+            raise ValueError(f"agent_hz and sim_hz must be positive, got {self.agent_hz}, {self.sim_hz}")
+        ratio = self.sim_hz / self.agent_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"sim_hz ({self.sim_hz:g}) must be a whole multiple of agent_hz ({self.agent_hz:g})"
+            )
+        if self.sim_hz < 200:
+            raise ValueError(f"sim_hz must be at least 200 Hz for stable rotor dynamics, got {self.sim_hz:g}")
+        if self.lookahead < 1 or self.lookahead_s <= 0:
+            raise ValueError("lookahead must be >= 1 and lookahead_s > 0")
+        if self.episode_s is not None and self.episode_s <= 0:
+            raise ValueError(f"episode_s must be positive, got {self.episode_s}")
+        if self.lead_in_s < 0:
+            raise ValueError(f"lead_in_s must be >= 0, got {self.lead_in_s}")
+        if self.max_pos_error <= 0:
+            raise ValueError(f"max_pos_error must be positive, got {self.max_pos_error}")
+
+
+def _random_unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / max(np.linalg.norm(v), 1e-12)
+
+
+class FlightEnv(gym.Env):
+    """Fly an aircraft along a reference trajectory in JSBSim.
+
+    Args:
+        config: an `EnvConfig` (or None for defaults); keyword arguments override its fields,
+            e.g. `FlightEnv(manoeuvre="circle", wind="steady:speed=3")`.
+        reference: a `Reference` object to fly instead of `config.manoeuvre`.
+        render_mode: None or "rerun" (see `flightrl.viz.rerun`).
+    """
+
+    metadata = {"render_modes": ["rerun"], "render_fps": 50}
+
+    def __init__(self, config: EnvConfig | None = None, reference: Reference | None = None,
+                 render_mode: str | None = None, render_kwargs: dict | None = None, **overrides):
+        cfg = dataclasses.replace(config or EnvConfig())
+        for key, value in overrides.items():
+            if key == "reward" and isinstance(value, dict):
+                value = RewardWeights(**value)
+            elif key == "init" and isinstance(value, dict):
+                value = InitRanges(**value)
+            if not hasattr(cfg, key):
+                valid = ", ".join(f.name for f in dataclasses.fields(EnvConfig))
+                raise ValueError(f"unknown FlightEnv option {key!r}; valid: {valid}")
+            setattr(cfg, key, value)
+        cfg.validate()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}")
+        self.config = cfg
+        self.render_mode = render_mode
+        self.render_kwargs = dict(render_kwargs or {})
+        self.spec_aircraft: AircraftSpec = get_aircraft(cfg.aircraft)
+        if reference is None:
+            from flightrl.manoeuvres import make
+
+            reference = make(cfg.manoeuvre)
+        self.reference: Reference = reference
+        self.wind = make_wind(cfg.wind)
+        a = self.spec_aircraft
+        self.sim = Simulator(a.model, cfg.sim_hz, cfg.origin_agl, a.max_rate, a.max_speed, a.min_agl)
+        self.substeps = int(round(cfg.sim_hz / cfg.agent_hz))
+        self.dt = 1.0 / cfg.agent_hz
+        self.hover = a.hover_command(self.sim)
+        self._control_nodes = [self.sim.node(p) for p in a.control_props]
+        self._rpm_nodes = [self.sim.node(p) for p in a.rpm_props] if a.rotor_obs else []
+        self.n_act = a.n_controls
+        self.stride = max(1, int(round(cfg.lookahead_s / cfg.lookahead / self.dt)))
+        duration = cfg.episode_s if cfg.episode_s is not None else cfg.lead_in_s + self.reference.duration
+        self.max_steps = max(1, int(round(duration / self.dt)))
+        self.obs_layout = self._layout()
+        n_obs = self.obs_layout[-1][2]
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
+        self._ref = self._tabulate_reference()
+        self._recorder = None
+        self.state = None
+        self.step_index = 0
+
+    # ---------------------------------------------------------------------------- layout
+    def _layout(self) -> list[tuple[str, int, int]]:
+        """(name, start, end) of each observation block; stored in policies to check shapes."""
+        sizes = [("pos_error", 3), ("vel_error", 3), ("attitude", 9), ("att_error_6d", 6),
+                 ("rate_error", 3), ("prev_action", self.n_act),
+                 ("lookahead", 3 * self.config.lookahead)]
+        if self._rpm_nodes:
+            sizes.append(("rotor_speed", len(self._rpm_nodes)))
+        out, i = [], 0
+        for name, n in sizes:
+            out.append((name, i, i + n))
+            i += n
+        return out
+
+    def _tabulate_reference(self):
+        """Sample the reference once, on the agent-step grid plus the look-ahead horizon."""
+        n = self.max_steps + 1 + self.config.lookahead * self.stride
+        t = np.arange(n) * self.dt - self.config.lead_in_s
+        s = self.reference.sample(t)
+        rot = frames.quat_to_rotmat(s.quat)
+        return {"t": t, "pos": s.pos, "vel": s.vel, "quat": s.quat, "rates": s.rates, "rot": rot,
+                "rotT": np.ascontiguousarray(np.swapaxes(rot, 1, 2))}
+
+    # ------------------------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        r = self.config.init
+        ref = self._ref
+        ic = InitialState(
+            pos=ref["pos"][0] + _random_unit(rng) * rng.uniform(0.0, r.pos),
+            vel=ref["vel"][0] + _random_unit(rng) * rng.uniform(0.0, r.vel),
+            quat=frames.quat_mul(ref["quat"][0], frames.quat_from_axis_angle(
+                _random_unit(rng), np.deg2rad(rng.uniform(0.0, r.att)))),
+            rates=ref["rates"][0] + _random_unit(rng) * rng.uniform(0.0, r.rates),
+        )
+        if options and "initial_state" in options:
+            ic = options["initial_state"]
+        self.initial_state = ic
+        self.wind.reset(np.random.default_rng(rng.integers(2**63)))
+        hover_controls = dict(zip(self.spec_aircraft.control_props, self.hover.tolist()))
+        self.state = self.sim.reset(ic, hover_controls, self.spec_aircraft.prespin_s)
+        self.step_index = 0
+        self.prev_action = np.zeros(self.n_act)
+        self._apply_wind()
+        obs = self._observation()
+        return obs, {"t": 0.0, "initial_state": ic.as_dict()}
+
+    def step(self, action):
+        a = self._check_action(action)
+        controls = self.spec_aircraft.controls(a, self.hover)
+        for node, value in zip(self._control_nodes, controls.tolist()):
+            node.set_double_value(value)
+        self.sim.step(self.substeps)
+        self.step_index += 1
+        self._apply_wind()
+        self.state = st = self.sim.state()
+        i = self.step_index
+        ref = self._ref
+        e_p = st.pos - ref["pos"][i]
+        e_v = st.vel - ref["vel"][i]
+        e_w = st.rates - ref["rates"][i]
+        q_dot = float(st.quat @ ref["quat"][i])
+        da = a - self.prev_action
+        terms = {
+            "pos": float(e_p @ e_p), "vel": float(e_v @ e_v), "att": 1.0 - q_dot * q_dot,
+            "rate": float(e_w @ e_w), "action": float(a @ a), "smooth": float(da @ da),
+        }
+        w = self.config.reward
+        reward = w.alive - (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
+                            + w.rate * terms["rate"] + w.action * terms["action"]
+                            + w.smooth * terms["smooth"])
+        reason = st.fault
+        if not reason and terms["pos"] > self.config.max_pos_error ** 2:
+            reason = "position error beyond bound"
+        terminated = bool(reason)
+        if terminated:
+            reward -= w.crash_penalty
+        truncated = not terminated and i >= self.max_steps
+        self.prev_action = a
+        if terminated and not math.isfinite(reward):
+            reward = -w.crash_penalty
+        obs = self._observation() if not (terminated and reason == "nan") else self._safe_obs()
+        info = {"t": i * self.dt, "reward_terms": terms, "termination": reason,
+                "pos_error": math.sqrt(terms["pos"]) if math.isfinite(terms["pos"]) else math.inf}
+        return obs, float(reward), terminated, truncated, info
+
+    # --------------------------------------------------------------------------- helpers
+    def _check_action(self, action) -> np.ndarray:
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be a real array of shape ({self.n_act},), got {action!r}") from None
+        if a.shape != (self.n_act,):
+            raise ValueError(f"action must have shape ({self.n_act},), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        return np.clip(a, -1.0, 1.0)
+
+    def _apply_wind(self) -> None:
+        if self.wind.is_calm:
+            return
+        st = self.state
+        agl = st.agl if st is not None else self.config.origin_agl
+        speed = float(np.linalg.norm(st.vel)) if st is not None else 0.0
+        mean, gust = self.wind.step(self.step_index * self.dt, self.dt, agl, speed)
+        self.sim.set_wind(mean, gust)
+
+    def _observation(self) -> np.ndarray:
+        st = self.state
+        i = min(self.step_index, self.max_steps)
+        ref = self._ref
+        rt = st.rot.T
+        k, s = self.config.lookahead, self.stride
+        look = ref["pos"][i + s: i + s * k + 1: s] - st.pos
+        parts = [
+            rt @ (st.pos - ref["pos"][i]),
+            rt @ (st.vel - ref["vel"][i]),
+            st.rot.ravel(),
+            (ref["rotT"][i] @ st.rot)[:, :2].ravel(order="F"),
+            st.rates - ref["rates"][i],
+            self.prev_action,
+            (look @ st.rot).ravel(),
+        ]
+        if self._rpm_nodes:
+            nominal = self.spec_aircraft.nominal_rpm
+            parts.append(np.array([n.get_double_value() / nominal - 1.0 for n in self._rpm_nodes]))
+        return np.concatenate(parts).astype(np.float32)
+
+    def _safe_obs(self) -> np.ndarray:
+        return np.zeros(self.observation_space.shape, np.float32)
+
+    def reference_at(self, step: int):
+        """Reference (pos, vel, quat, rates) at an agent step index."""
+        i = min(step, self.max_steps)
+        r = self._ref
+        return r["pos"][i], r["vel"][i], r["quat"][i], r["rates"][i]
+
+    def close(self) -> None:
+        self.sim = None
