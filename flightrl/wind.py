@@ -367,6 +367,11 @@ class Wind:
         return "+".join(c.spec for c in self.components)
 
     @property
+    def is_calm(self) -> bool:
+        """True when every component is calm: the env then skips writing wind to JSBSim."""
+        return not (self._means or self._gusts)
+
+    @property
     def mean_enu(self) -> np.ndarray:
         """Steady wind, ENU m/s."""
         return np.array(self._mean)

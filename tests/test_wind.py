@@ -28,7 +28,9 @@ def test_calm_is_zero():
     w.reset(np.random.default_rng(0))
     mean, gust = _run(w, 50)
     assert not mean.any() and not gust.any()
-    assert w.events == [] and w.spec == "calm"
+    assert w.events == [] and w.spec == "calm" and w.is_calm
+    assert not make_wind("calm+gust:speed=1,at=3").is_calm
+    assert not make_wind("steady:speed=1").is_calm
 
 
 @pytest.mark.parametrize(
