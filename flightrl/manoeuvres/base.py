@@ -30,11 +30,17 @@ class Reference:
     `sample(t)` takes a scalar or an array of times in seconds and always returns (N, ...) arrays.
     Outside [0, duration] the reference holds its end points (every manoeuvre starts and ends at
     hover), so look-ahead past the end is well defined. Velocity, acceleration and rates are zero
-    outside the interval.
+    outside the interval. Quaternions q and -q are the same attitude: compare them with
+    `frames.geodesic_angle`, not component-wise. `spec` is a string that `manoeuvres.make`
+    turns back into an equal reference.
     """
 
     name: str = "reference"
     duration: float = 0.0
+
+    @property
+    def spec(self) -> str:
+        return self.name
 
     def sample(self, t) -> RefSample:
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -51,3 +57,25 @@ class Reference:
 
     def _sample(self, t: np.ndarray) -> RefSample:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi) rad."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def still_sample(
+    t: np.ndarray, pos: np.ndarray, quat: np.ndarray, rates: np.ndarray, yaw: np.ndarray
+) -> RefSample:
+    """A sample with zero velocity and acceleration (position held)."""
+    n = len(t)
+    zeros = np.zeros((n, 3))
+    return RefSample(
+        t,
+        np.broadcast_to(pos, (n, 3)).copy(),
+        zeros,
+        zeros.copy(),
+        np.broadcast_to(quat, (n, 4)).copy(),
+        rates,
+        wrap_angle(yaw),
+    )

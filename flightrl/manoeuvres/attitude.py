@@ -1,0 +1,107 @@
+"""Attitude manoeuvres flown in place: flip, roll, pirouette and inverted hover.
+
+The attitude is the target here and the position is held, so these are deliberately infeasible
+for a pure thrust-vectoring vehicle (a quadrotor cannot hold altitude through a flip); that is
+the point of the tests they drive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from flightrl.frames import quat_from_axis_angle
+from flightrl.manoeuvres.base import RefSample, still_sample
+from flightrl.manoeuvres.params import Manoeuvre, param
+from flightrl.manoeuvres.profiles import PhaseProfile, min_jerk_move
+
+
+def _about_axis(
+    t: np.ndarray,
+    axis: tuple[float, float, float],
+    angle: np.ndarray,
+    rate: np.ndarray,
+    yaw: np.ndarray | None = None,
+) -> RefSample:
+    """Level start attitude rotated by `angle` (rad) about a body axis, position held.
+
+    rate: d(angle)/dt in rad/s; yaw: the heading to report (default 0).
+    """
+    axis_v = np.asarray(axis, dtype=float)
+    quat = quat_from_axis_angle(axis_v, angle)  # q0 * exp(angle/2 axis) with q0 = identity
+    yaw = np.zeros(len(t)) if yaw is None else yaw
+    return still_sample(t, np.zeros(3), quat, rate[:, None] * axis_v, yaw)
+
+
+@dataclass
+class Flip(Manoeuvre):
+    """In-place forward flip: n turns about the body lateral axis, min-jerk angle, position held.
+
+    q(t) = q0 * exp(1/2 th(t) e_y) with th going 0 -> 2 pi n in n * flip_time s (positive about
+    FLU +y is nose down, i.e. a forward flip).
+    """
+
+    name: ClassVar[str] = "flip"
+    axis: ClassVar[tuple[float, float, float]] = (0.0, 1.0, 0.0)
+    n: int = param(1, "", "number of full turns", low=1)
+    flip_time: float = param(0.5, "s", "time per turn", low=0.0, strict=True)
+    hold: float = param(1.0, "s", "hover before and after", low=0.0)
+
+    def _setup(self) -> None:
+        self.duration = 2.0 * self.hold + self.n * self.flip_time
+
+    def _sample(self, t: np.ndarray) -> RefSample:
+        s, s1, _, _ = min_jerk_move(t, self.hold, self.n * self.flip_time)
+        turn = 2.0 * np.pi * self.n
+        return _about_axis(t, self.axis, turn * s, turn * s1)
+
+
+@dataclass
+class Roll(Flip):
+    """In-place roll: n turns about the body longitudinal axis (right side down), position held.
+
+    q(t) = q0 * exp(1/2 th(t) e_x) with th min-jerk 0 -> 2 pi n in n * flip_time s.
+    """
+
+    name: ClassVar[str] = "roll"
+    axis: ClassVar[tuple[float, float, float]] = (1.0, 0.0, 0.0)
+
+
+@dataclass
+class Pirouette(Manoeuvre):
+    """Yaw rotation in place (counter-clockwise), with min-jerk yaw-rate ramps."""
+
+    name: ClassVar[str] = "pirouette"
+    rate: float = param(1.0, "rad/s", "cruise yaw rate", low=0.0, strict=True)
+    turns: float = param(1.0, "", "number of full turns", low=0.0, strict=True)
+    ramp: float = param(1.0, "s", "yaw-rate ramp time at each end", low=0.0, strict=True)
+    hold: float = param(1.0, "s", "hover before and after", low=0.0)
+
+    def _setup(self) -> None:
+        self._profile = PhaseProfile(2.0 * np.pi * self.turns, self.rate, self.ramp, self.hold)
+        self.duration = self._profile.end + self.hold
+
+    def _sample(self, t: np.ndarray) -> RefSample:
+        yaw, yaw_rate, _, _ = self._profile(t)
+        return _about_axis(t, (0.0, 0.0, 1.0), yaw, yaw_rate, yaw=yaw)
+
+
+@dataclass
+class InvertedHover(Manoeuvre):
+    """Helicopter inverted hover: min-jerk roll to upside down, hold in place, roll back."""
+
+    name: ClassVar[str] = "inverted-hover"
+    inverted_time: float = param(15.0, "s", "time held upside down", low=0.0)
+    roll_time: float = param(1.5, "s", "duration of each roll-over", low=0.0, strict=True)
+    hold: float = param(1.0, "s", "hover before and after", low=0.0)
+
+    def _setup(self) -> None:
+        self.duration = 2.0 * (self.hold + self.roll_time) + self.inverted_time
+
+    def _sample(self, t: np.ndarray) -> RefSample:
+        s_in, r_in, _, _ = min_jerk_move(t, self.hold, self.roll_time)
+        back = self.hold + self.roll_time + self.inverted_time
+        s_out, r_out, _, _ = min_jerk_move(t, back, self.roll_time)
+        return _about_axis(t, (1.0, 0.0, 0.0), np.pi * (s_in - s_out), np.pi * (r_in - r_out))

@@ -1,0 +1,82 @@
+"""Differential flatness of a thrust-vectoring vehicle: attitude and body rates from a path.
+
+The thrust axis is z_b = (acc + g e_z) / |acc + g e_z| and the heading fixes the rotation about
+it. Two heading constructions are offered, because each is singular when its reference axis lies
+along the thrust axis:
+
+- "x" (Z-Y-X, the usual one): x_c = (cos yaw, sin yaw, 0), y_b = z_b x x_c / |.|,
+  x_b = y_b x z_b. Singular at pitch +-90 deg; right for circles, eights and funnels.
+- "y" (Z-X-Y): y_c = (-sin yaw, cos yaw, 0), x_b = y_c x z_b / |.|, y_b = z_b x x_b.
+  Singular at roll +-90 deg; right for loops in the vertical x-z plane.
+
+Body rates come from the analytic derivative of that frame, built from the jerk and the yaw
+rate: with R = [x_b y_b z_b], dz_b/dt = q x_b - p y_b and dx_b/dt = r y_b - q z_b, hence
+p = -dz_b.y_b, q = dz_b.x_b, r = dx_b.y_b (exactly omega_body = vee(R^T dR/dt)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flightrl.frames import rotmat_to_quat
+
+G = 9.80665
+E_Z = np.array([0.0, 0.0, 1.0])
+HEADING_AXES = ("x", "y")
+
+
+def _unit_with_rate(v: np.ndarray, v_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """v / |v| and its time derivative; |v| is floored so singular points stay finite."""
+    n = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    u = v / n
+    return u, (v_dot - u * np.sum(u * v_dot, axis=-1, keepdims=True)) / n
+
+
+def flat_attitude(
+    acc: np.ndarray,
+    jerk: np.ndarray,
+    yaw: np.ndarray,
+    yaw_rate: np.ndarray,
+    heading_axis: str = "x",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Attitude quaternions (N, 4) (w >= 0) and body rates (N, 3) rad/s of a flat trajectory.
+
+    acc (N, 3) m/s^2, jerk (N, 3) m/s^3, yaw (N,) rad, yaw_rate (N,) rad/s, all ENU.
+    Where acc + g e_z vanishes (free fall) the thrust axis is undefined: results stay finite
+    but are arbitrary there.
+    """
+    if heading_axis not in HEADING_AXES:
+        raise ValueError(f"heading_axis={heading_axis!r}; valid choices: {', '.join(HEADING_AXES)}")
+    acc = np.atleast_2d(np.asarray(acc, dtype=float))
+    jerk = np.atleast_2d(np.asarray(jerk, dtype=float))
+    yaw = np.asarray(yaw, dtype=float).reshape(-1, 1)
+    yaw_rate = np.asarray(yaw_rate, dtype=float).reshape(-1, 1)
+    f = acc + G * E_Z
+    # A tiny nudge towards +z keeps exact free fall (f = 0) defined instead of NaN.
+    f = np.where(np.linalg.norm(f, axis=-1, keepdims=True) < 1e-9, 1e-9 * E_Z, f)
+    zb, zb_dot = _unit_with_rate(f, jerk)
+    c, s = np.cos(yaw), np.sin(yaw)
+    zero = np.zeros_like(c)
+    if heading_axis == "x":
+        xc = np.concatenate([c, s, zero], axis=-1)
+        xc_dot = yaw_rate * np.concatenate([-s, c, zero], axis=-1)
+        u = np.cross(zb, xc)
+        yb, yb_dot = _unit_with_rate(u, np.cross(zb_dot, xc) + np.cross(zb, xc_dot))
+        xb = np.cross(yb, zb)
+        xb_dot = np.cross(yb_dot, zb) + np.cross(yb, zb_dot)
+    else:
+        yc = np.concatenate([-s, c, zero], axis=-1)
+        yc_dot = yaw_rate * np.concatenate([-c, -s, zero], axis=-1)
+        u = np.cross(yc, zb)
+        xb, xb_dot = _unit_with_rate(u, np.cross(yc_dot, zb) + np.cross(yc, zb_dot))
+        yb = np.cross(zb, xb)
+    rot = np.stack([xb, yb, zb], axis=-1)  # columns are the body axes in the world frame
+    rates = np.stack(
+        [
+            -np.sum(zb_dot * yb, axis=-1),
+            np.sum(zb_dot * xb, axis=-1),
+            np.sum(xb_dot * yb, axis=-1),
+        ],
+        axis=-1,
+    )
+    return rotmat_to_quat(rot), rates

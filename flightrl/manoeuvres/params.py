@@ -1,0 +1,135 @@
+"""Declared manoeuvre parameters: defaults, units, validation and the reproducible spec string.
+
+A manoeuvre is a dataclass whose fields are made with `param(...)`; `Manoeuvre.__post_init__`
+coerces and checks every value, then calls `_setup()`. Example:
+
+    @dataclass
+    class Circle(Manoeuvre):
+        name: ClassVar[str] = "circle"
+        radius: float = param(2.0, "m", "circle radius", low=0.0, strict=True)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from flightrl.manoeuvres.base import Reference
+
+Value = float | int | str
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: default (its type is the parameter's type), unit, help and valid range."""
+
+    default: Value
+    unit: str
+    help: str
+    low: float | None = None
+    high: float | None = None
+    strict: bool = False  # True: the bounds themselves are excluded
+    choices: tuple[str, ...] = ()
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def range_text(self) -> str:
+        """Human-readable valid values, e.g. 'a number > 0' or 'one of fixed, tangent'."""
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        kind = "an integer" if self.kind is int else "a number"
+        low = None if self.low is None else format_value(self.low)
+        high = None if self.high is None else format_value(self.high)
+        if low is not None and high is not None:
+            lo, hi = ("(", ")") if self.strict else ("[", "]")
+            return f"{kind} in {lo}{low}, {high}{hi}"
+        if low is not None:
+            return f"{kind} {'>' if self.strict else '>='} {low}"
+        if high is not None:
+            return f"{kind} {'<' if self.strict else '<='} {high}"
+        return kind
+
+    def coerce(self, owner: str, name: str, value: Any) -> Value:
+        """Convert `value` (a spec string or a Python value) to this parameter's type, or raise."""
+        where = f"{owner}: {name}={value!r}"
+        if self.kind is str:
+            text = str(value).strip().lower()
+            if text not in self.choices:
+                raise ValueError(f"{where} is not valid; valid choices: {', '.join(self.choices)}")
+            return text
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where} is not a number; expected {self.range_text()}") from None
+        if not math.isfinite(number):
+            raise ValueError(f"{where} is not finite; expected {self.range_text()}")
+        if self.kind is int:
+            if not number.is_integer():
+                raise ValueError(f"{where} is not an integer; expected {self.range_text()}")
+            number = int(number)
+        too_low = self.low is not None and (
+            number <= self.low if self.strict else number < self.low
+        )
+        too_high = self.high is not None and (
+            number >= self.high if self.strict else number > self.high
+        )
+        if too_low or too_high:
+            raise ValueError(f"{where} is out of range; expected {self.range_text()}")
+        return number
+
+
+def param(default: Value, unit: str, help: str, **limits: Any) -> Any:
+    """A dataclass field carrying a `Param` (keyword limits: low, high, strict, choices)."""
+    return dataclasses.field(
+        default=default, metadata={"param": Param(default, unit, help, **limits)}
+    )
+
+
+def format_value(value: Value) -> str:
+    """Shortest text that parses back to exactly `value` (2.0 -> '2', 0.1 -> '0.1')."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return str(value)
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
+
+
+class Manoeuvre(Reference):
+    """A parametric `Reference` declared as a dataclass of `param` fields.
+
+    Subclasses set `name` and implement `_setup()` (derive the duration and anything cached) and
+    `_sample(t)`.
+    """
+
+    name: ClassVar[str] = "manoeuvre"
+
+    def __post_init__(self) -> None:
+        for key, spec in self.params().items():
+            setattr(self, key, spec.coerce(self.name, key, getattr(self, key)))
+        self._setup()
+
+    def _setup(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @classmethod
+    def params(cls) -> dict[str, Param]:
+        """The declared parameters, in declaration order."""
+        return {
+            f.name: f.metadata["param"] for f in dataclasses.fields(cls) if "param" in f.metadata
+        }
+
+    @classmethod
+    def summary(cls) -> str:
+        """First line of the class docstring."""
+        return (cls.__doc__ or "").strip().splitlines()[0]
+
+    @property
+    def spec(self) -> str:
+        """Full spec string; `make(ref.spec)` rebuilds an equal manoeuvre."""
+        args = ",".join(f"{k}={format_value(getattr(self, k))}" for k in self.params())
+        return f"{self.name}:{args}" if args else self.name

@@ -1,0 +1,114 @@
+"""Manoeuvre names and spec strings: `make("figure-eight:amplitude=2,period=8")`.
+
+Spec grammar: `name[:key=value[,key=value...]]`, or a path ending in `.csv` (loaded with
+`load_csv`). Names are case-insensitive and `_` may stand for `-`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+
+from flightrl.manoeuvres.attitude import Flip, InvertedHover, Pirouette, Roll
+from flightrl.manoeuvres.base import Reference
+from flightrl.manoeuvres.csvref import load_csv
+from flightrl.manoeuvres.params import Manoeuvre, format_value
+from flightrl.manoeuvres.paths import (
+    BarrelRoll,
+    Circle,
+    FigureEight,
+    Helix,
+    MattyFlip,
+    NoseInFunnel,
+    PowerLoop,
+    TailInFunnel,
+)
+from flightrl.manoeuvres.setpoints import Hover, Step
+
+MANOEUVRES: dict[str, type[Manoeuvre]] = {
+    cls.name: cls
+    for cls in (
+        Hover,
+        Step,
+        Circle,
+        FigureEight,
+        Helix,
+        PowerLoop,
+        BarrelRoll,
+        MattyFlip,
+        Flip,
+        Roll,
+        NoseInFunnel,
+        TailInFunnel,
+        Pirouette,
+        InvertedHover,
+    )
+}
+
+
+def param_list(cls: type[Manoeuvre]) -> str:
+    """'radius=2 m, speed=2 m/s, ...': the parameters of a manoeuvre with defaults and units."""
+    items = []
+    for key, p in cls.params().items():
+        unit = f" {p.unit}" if p.unit else ""
+        items.append(f"{key}={format_value(p.default)}{unit}")
+    return ", ".join(items) if items else "(none)"
+
+
+def parse_spec(spec: str) -> tuple[type[Manoeuvre], dict[str, str]]:
+    """Split `name:key=value,...` into the manoeuvre class and raw string arguments."""
+    text = spec.strip()
+    name, _, arg_text = text.partition(":")
+    key = name.strip().lower().replace("_", "-")
+    if key not in MANOEUVRES:
+        close = difflib.get_close_matches(key, MANOEUVRES, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(
+            f"unknown manoeuvre {name.strip()!r} in spec {spec!r}{hint}; valid names: "
+            f"{', '.join(MANOEUVRES)} (or a path ending in .csv)"
+        )
+    cls = MANOEUVRES[key]
+    valid = cls.params()
+    args: dict[str, str] = {}
+    for item in filter(None, (part.strip() for part in arg_text.split(","))):
+        k, eq, v = item.partition("=")
+        k, v = k.strip().lower(), v.strip()
+        if not eq or not k or not v:
+            raise ValueError(
+                f"{cls.name}: bad argument {item!r} in spec {spec!r}; expected key=value"
+            )
+        if k not in valid:
+            raise ValueError(
+                f"{cls.name} has no parameter {k!r}; valid parameters: {param_list(cls)}"
+            )
+        if k in args:
+            raise ValueError(f"{cls.name}: parameter {k!r} given twice in spec {spec!r}")
+        args[k] = v
+    return cls, args
+
+
+def make(spec: str | os.PathLike | Reference) -> Reference:
+    """A `Reference` from a spec string, a .csv path, or an existing Reference (returned as is)."""
+    if isinstance(spec, Reference):
+        return spec
+    if isinstance(spec, os.PathLike) or str(spec).strip().lower().endswith(".csv"):
+        return load_csv(os.fspath(spec) if isinstance(spec, os.PathLike) else str(spec).strip())
+    if not isinstance(spec, str):
+        raise ValueError(f"manoeuvre spec must be a string, path or Reference, got {spec!r}")
+    cls, args = parse_spec(spec)
+    return cls(**args)
+
+
+def describe() -> str:
+    """Readable listing of every manoeuvre, its summary and its parameters (defaults, units)."""
+    lines = ["Manoeuvres (spec: name:key=value,...  or a path to a .csv trajectory):", ""]
+    for name, cls in MANOEUVRES.items():
+        lines.append(f"{name:<16} {cls.summary()}")
+        for key, p in cls.params().items():
+            default = f"{format_value(p.default)} {p.unit}".strip()
+            lines.append(f"    {key:<14} = {default:<12} {p.help}; {p.range_text()}")
+        lines.append("")
+    lines.append(
+        "csv              A trajectory file: t,x,y,z [,yaw] [,qw,qx,qy,qz] [,vx,vy,vz] [,p,q,r]"
+    )
+    return "\n".join(lines)
