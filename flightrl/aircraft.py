@@ -1,7 +1,7 @@
 """Aircraft specs: which JSBSim model, how a normalised action maps onto its controls, its limits.
 
-An action is always a vector in [-1, 1]. `AircraftSpec.controls(action)` maps it onto the
-model's control properties around the hover command, so action 0 is hover.
+An action is always a vector in [-1, 1]; the environment maps it onto the model's control
+properties around the hover command, so action 0 is hover.
 """
 
 from __future__ import annotations
@@ -48,23 +48,33 @@ class AircraftSpec:
         """Control values that hold a hover, for this model loaded in `sim`."""
         raise NotImplementedError
 
-    def controls(self, action: np.ndarray, hover: np.ndarray) -> np.ndarray:
-        """Map action in [-1, 1] to control values: 0 -> hover, -1 -> low, +1 -> high, linear on
-        each side of hover (piecewise, so the whole physical range stays reachable)."""
-        low = np.asarray(self.control_low)
-        high = np.asarray(self.control_high)
-        return np.where(action >= 0.0, hover + action * (high - hover), hover + action * (hover - low))
-
 
 @dataclass(frozen=True)
 class QuadrotorSpec(AircraftSpec):
     def hover_command(self, sim: Simulator) -> np.ndarray:
-        # Static thrust T = rho D^4 C_T0 (s n_max)^2 per rotor must carry the weight.
-        weight_n = sim.get("inertia/weight-lbs") * 4.448222
+        # Static thrust T = rho D^4 C_T0 (s n_max)^2 per rotor must carry the weight, with JSBSim's
+        # gravitation less the centrifugal term of the Earth's spin at the equator (9.780 m/s^2).
+        g = sim.get("accelerations/gravity-ft_sec2") * 0.3048 - 7.292115e-5**2 * 6378137.0
+        weight_n = sim.get("inertia/mass-slugs") * 14.59390 * g
         rho_d4_ct0 = sim.get("motors/rho-d4-ct0")
         n_max = sim.get("motors/max-rps")
         s = np.sqrt(weight_n / (4.0 * rho_d4_ct0 * n_max**2))
         return np.full(4, s)
+
+    def physics(self, sim: Simulator) -> dict:
+        """Model constants a model-based controller needs, SI: mass kg, inertia kg m^2 (diagonal,
+        FLU), g m/s^2 (effective), max_thrust N per rotor, arm m (x and y offset of each rotor),
+        yaw_ratio m (rotor drag torque per newton of thrust)."""
+        slug_ft2 = 1.355818
+        g = sim.get("accelerations/gravity-ft_sec2") * 0.3048 - 7.292115e-5**2 * 6378137.0
+        return {
+            "mass": sim.get("inertia/mass-slugs") * 14.59390,
+            "inertia": np.array([sim.get(f"inertia/i{a}-slugs_ft2") for a in ("xx", "yy", "zz")]) * slug_ft2,
+            "g": g,
+            "max_thrust": sim.get("motors/rho-d4-ct0") * sim.get("motors/max-rps") ** 2,
+            "arm": 0.1591,
+            "yaw_ratio": sim.get("motors/rho-d5-cq0") / sim.get("motors/rho-d4-ct0"),
+        }
 
 
 QUADROTOR = QuadrotorSpec(

@@ -1,0 +1,29 @@
+"""Gymnasium environments. Importing `flightrl` registers the ids below."""
+
+from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
+
+# id -> FlightEnv keyword defaults. One class; the ids differ only in their defaults.
+ENV_IDS: dict[str, dict] = {
+    "flightrl/QuadHover-v0": {
+        "aircraft": "quadrotor",
+        "manoeuvre": "hover:duration=10",
+        "init": {"pos": 1.0, "att": 15.0, "vel": 0.3, "rates": 0.3},
+    },
+    "flightrl/QuadTrack-v0": {
+        "aircraft": "quadrotor",
+        "manoeuvre": "figure-eight",
+        "lead_in_s": 1.0,
+        "init": {"pos": 0.3, "att": 5.0, "vel": 0.1, "rates": 0.1},
+    },
+}
+
+
+def register_envs() -> None:
+    import gymnasium as gym
+
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="flightrl.envs.flight_env:FlightEnv", kwargs=kwargs)
+
+
+__all__ = ["ENV_IDS", "EnvConfig", "FlightEnv", "InitRanges", "RewardWeights", "register_envs"]

@@ -2,23 +2,28 @@
 
 Observation (float32, flat `Box`; every vector is in the body FLU frame unless said otherwise):
 
-    index         size  content
-    0:3           3     position error R^T (p - p_ref), m
-    3:6           3     velocity error R^T (v - v_ref), m/s
-    6:15          9     attitude R (body -> world ENU), row-major: gives the gravity direction
-    15:21         6     attitude error R_ref^T R, first two columns (the 6-D representation)
-    21:24         3     body-rate error w - w_ref, rad/s
-    24:24+A       A     previous action (A = number of controls)
-    24+A:24+A+3K  3K    look-ahead: R^T (p_ref(t + k h) - p) for k = 1..K, h = lookahead_s / K, m
-    then          R     (helicopters) rotor speed / nominal - 1
+    block          size  content
+    pos_error      3     R^T (p - p_ref), m
+    vel_error      3     R^T (v - v_ref), m/s
+    lookahead      3K    R^T (p_ref(t + k h) - p) for k = 1..K, h = lookahead_s / K, m
+    attitude       9     R (body -> world ENU), row-major: gives the gravity direction
+    att_error_6d   6     R_ref^T R, first column then second (the 6-D rotation representation)
+    rate_error     3     w - w_ref, rad/s
+    prev_action    A     the previous (clipped) action, A = number of controls
+    rotor_speed    R     (helicopters only) rotor rpm / nominal - 1
+
+`env.obs_layout` lists (name, start, end) of each block; with the default K = 5 and a quadrotor
+the observation has 43 elements.
 
 Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
-range (see `AircraftSpec.controls`). Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
+range (`AircraftSpec.control_low/high`), linear on each side of hover, so the whole range stays
+reachable even when hover is not mid-range. Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
 raises `ValueError`; a list or any real dtype is converted to float64.
 
 Reward per step: `alive - sum_i w_i c_i` with the quadratic costs c_i in `info["reward_terms"]`:
 pos |e_p|^2, vel |e_v|^2, att (1 - <q, q_ref>^2), rate |e_w|^2, action |a|^2, smooth |a - a_prev|^2.
-A crash subtracts `crash_penalty` once.
+A crash subtracts `crash_penalty` once. Observation elements are clipped to +-100 (m, m/s,
+rad/s), so a blow-up never feeds huge numbers to a network; a NaN state gives an all-zero one.
 
 Episode end: `terminated` only for a crash (`info["termination"]`: nan, ground contact, extreme
 body rate, extreme speed, or position error beyond `max_pos_error`); `truncated` only when the
@@ -39,6 +44,9 @@ from flightrl.aircraft import AircraftSpec, get_aircraft
 from flightrl.manoeuvres import Reference
 from flightrl.sim import InitialState, Simulator
 from flightrl.wind import make_wind
+
+
+OBS_BOUND = 100.0  # observation elements are clipped to +-this (rotation entries to +-1)
 
 
 @dataclass
@@ -76,7 +84,7 @@ class EnvConfig:
     manoeuvre: str = "hover"
     wind: str = "calm"
     agent_hz: float = 50.0
-    sim_hz: float = 500.0
+    sim_hz: float = 1000.0
     episode_s: float | None = None  # None: lead_in_s + the reference's duration
     lead_in_s: float = 0.0  # hover at the start point before the reference starts
     lookahead: int = 5
@@ -161,9 +169,21 @@ class FlightEnv(gym.Env):
         self.max_steps = max(1, int(round(duration / self.dt)))
         self.obs_layout = self._layout()
         n_obs = self.obs_layout[-1][2]
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        bound = np.full(n_obs, OBS_BOUND, np.float32)
+        for name, i0, i1 in self.obs_layout:
+            if name in ("attitude", "att_error_6d", "prev_action"):
+                bound[i0:i1] = 1.0
+        self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
+        self._obs_bound = bound
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
         self._ref = self._tabulate_reference()
+        low, high = np.asarray(a.control_low), np.asarray(a.control_high)
+        self._hover_list = self.hover.tolist()
+        self._span_up = (high - self.hover).tolist()
+        self._span_down = (self.hover - low).tolist()
+        self._max_err2 = cfg.max_pos_error**2
+        self._vecs = np.zeros((2 + cfg.lookahead, 3))
+        self._obs = np.zeros(n_obs)
         self._recorder = None
         self.state = None
         self.step_index = 0
@@ -171,9 +191,9 @@ class FlightEnv(gym.Env):
     # ---------------------------------------------------------------------------- layout
     def _layout(self) -> list[tuple[str, int, int]]:
         """(name, start, end) of each observation block; stored in policies to check shapes."""
-        sizes = [("pos_error", 3), ("vel_error", 3), ("attitude", 9), ("att_error_6d", 6),
-                 ("rate_error", 3), ("prev_action", self.n_act),
-                 ("lookahead", 3 * self.config.lookahead)]
+        sizes = [("pos_error", 3), ("vel_error", 3), ("lookahead", 3 * self.config.lookahead),
+                 ("attitude", 9), ("att_error_6d", 6), ("rate_error", 3),
+                 ("prev_action", self.n_act)]
         if self._rpm_nodes:
             sizes.append(("rotor_speed", len(self._rpm_nodes)))
         out, i = [], 0
@@ -188,8 +208,12 @@ class FlightEnv(gym.Env):
         t = np.arange(n) * self.dt - self.config.lead_in_s
         s = self.reference.sample(t)
         rot = frames.quat_to_rotmat(s.quat)
+        k, h = self.config.lookahead, self.stride
+        m = self.max_steps + 1
+        look = np.stack([s.pos[j * h: j * h + m] for j in range(1, k + 1)], axis=1)
+        block = np.concatenate([s.pos[:m, None], s.vel[:m, None], look], axis=1)
         return {"t": t, "pos": s.pos, "vel": s.vel, "quat": s.quat, "rates": s.rates, "rot": rot,
-                "rotT": np.ascontiguousarray(np.swapaxes(rot, 1, 2))}
+                "rotT": np.ascontiguousarray(np.swapaxes(rot, 1, 2)), "block": block}
 
     # ------------------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -218,54 +242,48 @@ class FlightEnv(gym.Env):
 
     def step(self, action):
         a = self._check_action(action)
-        controls = self.spec_aircraft.controls(a, self.hover)
-        for node, value in zip(self._control_nodes, controls.tolist()):
-            node.set_double_value(value)
+        hover, up, down = self._hover_list, self._span_up, self._span_down
+        for node, ai, h, su, sd in zip(self._control_nodes, a, hover, up, down):
+            node.set_double_value(h + ai * (su if ai >= 0.0 else sd))
         self.sim.step(self.substeps)
         self.step_index += 1
         self._apply_wind()
         self.state = st = self.sim.state()
-        i = self.step_index
-        ref = self._ref
-        e_p = st.pos - ref["pos"][i]
-        e_v = st.vel - ref["vel"][i]
-        e_w = st.rates - ref["rates"][i]
-        q_dot = float(st.quat @ ref["quat"][i])
-        da = a - self.prev_action
-        terms = {
-            "pos": float(e_p @ e_p), "vel": float(e_v @ e_v), "att": 1.0 - q_dot * q_dot,
-            "rate": float(e_w @ e_w), "action": float(a @ a), "smooth": float(da @ da),
-        }
+        obs, terms = self._observe(st, a)
         w = self.config.reward
         reward = w.alive - (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
                             + w.rate * terms["rate"] + w.action * terms["action"]
                             + w.smooth * terms["smooth"])
         reason = st.fault
-        if not reason and terms["pos"] > self.config.max_pos_error ** 2:
+        if not reason and terms["pos"] > self._max_err2:
             reason = "position error beyond bound"
         terminated = bool(reason)
         if terminated:
-            reward -= w.crash_penalty
-        truncated = not terminated and i >= self.max_steps
-        self.prev_action = a
-        if terminated and not math.isfinite(reward):
-            reward = -w.crash_penalty
-        obs = self._observation() if not (terminated and reason == "nan") else self._safe_obs()
-        info = {"t": i * self.dt, "reward_terms": terms, "termination": reason,
+            reward = -w.crash_penalty + (reward if math.isfinite(reward) else 0.0)
+            if reason == "nan":
+                obs = np.zeros_like(obs)
+        truncated = not terminated and self.step_index >= self.max_steps
+        self.prev_action = np.array(a)
+        info = {"t": self.step_index * self.dt, "reward_terms": terms, "termination": reason,
                 "pos_error": math.sqrt(terms["pos"]) if math.isfinite(terms["pos"]) else math.inf}
         return obs, float(reward), terminated, truncated, info
 
     # --------------------------------------------------------------------------- helpers
-    def _check_action(self, action) -> np.ndarray:
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be a real array of shape ({self.n_act},), got {action!r}") from None
-        if a.shape != (self.n_act,):
-            raise ValueError(f"action must have shape ({self.n_act},), got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        return np.clip(a, -1.0, 1.0)
+    def _check_action(self, action) -> list[float]:
+        """Validated, clipped action as a list of floats (the fast path avoids numpy calls)."""
+        if type(action) is not np.ndarray or action.dtype.kind != "f":
+            try:
+                action = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"action must be a real array of shape ({self.n_act},), got {action!r}"
+                ) from None
+        if action.shape != (self.n_act,):
+            raise ValueError(f"action must have shape ({self.n_act},), got shape {action.shape}")
+        a = action.tolist()
+        if not math.isfinite(sum(a)):
+            raise ValueError(f"action must be finite, got {a}")
+        return [-1.0 if x < -1.0 else (1.0 if x > 1.0 else x) for x in a]
 
     def _apply_wind(self) -> None:
         if self.wind.is_calm:
@@ -276,35 +294,49 @@ class FlightEnv(gym.Env):
         mean, gust = self.wind.step(self.step_index * self.dt, self.dt, agl, speed)
         self.sim.set_wind(mean, gust)
 
-    def _observation(self) -> np.ndarray:
-        st = self.state
+    def _observe(self, st, action: list[float]) -> tuple[np.ndarray, dict]:
+        """The observation (see the module docstring) and the reward's cost terms."""
         i = min(self.step_index, self.max_steps)
         ref = self._ref
-        rt = st.rot.T
-        k, s = self.config.lookahead, self.stride
-        look = ref["pos"][i + s: i + s * k + 1: s] - st.pos
-        parts = [
-            rt @ (st.pos - ref["pos"][i]),
-            rt @ (st.vel - ref["vel"][i]),
-            st.rot.ravel(),
-            (ref["rotT"][i] @ st.rot)[:, :2].ravel(order="F"),
-            st.rates - ref["rates"][i],
-            self.prev_action,
-            (look @ st.rot).ravel(),
-        ]
+        vecs = self._vecs  # rows: position, velocity, then K copies of the position
+        vecs[:] = st.pos
+        vecs[1] = st.vel
+        diff = vecs - ref["block"][i]  # p - p_ref, v - v_ref, p - p_ref(t + k h)
+        body = diff @ st.rot  # each row R^T v
+        body[2:] *= -1.0  # look-ahead points relative to the vehicle
+        m = ref["rotT"][i] @ st.rot  # attitude error R_ref^T R
+        e_w = st.rates - ref["rates"][i]
+        parts = [body.ravel(), st.rot.ravel(), m[:, :2].T.ravel(), e_w, self.prev_action]
         if self._rpm_nodes:
             nominal = self.spec_aircraft.nominal_rpm
-            parts.append(np.array([n.get_double_value() / nominal - 1.0 for n in self._rpm_nodes]))
-        return np.concatenate(parts).astype(np.float32)
+            parts.append([nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes])
+        obs = np.concatenate(parts, dtype=np.float32)
+        np.clip(obs, -self._obs_bound, self._obs_bound, out=obs)
+        sq = np.einsum("ij,ij->i", diff[:3], diff[:3]).tolist()
+        prev = self.prev_action.tolist()
+        terms = {
+            "pos": sq[0], "vel": sq[1],
+            # 1 - <q, q_ref>^2 = 1 - (trace(R_ref^T R) + 1) / 4
+            "att": 0.75 - 0.25 * float(m[0, 0] + m[1, 1] + m[2, 2]),
+            "rate": float(e_w @ e_w),
+            "action": sum(x * x for x in action),
+            "smooth": sum((x - y) * (x - y) for x, y in zip(action, prev)),
+        }
+        return obs, terms
 
-    def _safe_obs(self) -> np.ndarray:
-        return np.zeros(self.observation_space.shape, np.float32)
+    def _observation(self) -> np.ndarray:
+        return self._observe(self.state, self.prev_action.tolist())[0]
 
     def reference_at(self, step: int):
         """Reference (pos, vel, quat, rates) at an agent step index."""
         i = min(step, self.max_steps)
         r = self._ref
         return r["pos"][i], r["vel"][i], r["quat"][i], r["rates"][i]
+
+    def render(self):
+        """With render_mode="rerun" the episode streams to Rerun as it is flown (see
+        `flightrl.viz.rerun`); nothing is returned. With render_mode=None this does nothing."""
+        return None
 
     def close(self) -> None:
         self.sim = None

@@ -1,0 +1,112 @@
+"""The classical baseline: a cascaded geometric controller (position PID -> attitude -> body rates).
+
+It flies `FlightEnv` through the same action interface as a policy and sees the same reference
+look-ahead: it tracks the reference `lead_s` ahead of now (motor lag plus one control period) and
+uses the reference acceleration and body rates as feed-forward.
+
+Loops (Lee, Leok and McClamroch 2010, with an integral term):
+    a_cmd = a_ref + kp e_p + kd e_v + ki int(e_p)           position, ENU, m/s^2
+    z_d = (a_cmd + g e_z) / |.|, heading from the reference  desired attitude R_d
+    w_d = -k_att vee(R_d^T R - R^T R_d) / 2 + w_ref         desired body rates, rad/s
+    tau = J k_rate (w_d - w) + w x J w                       body torques, N m
+Thrust and torques are mixed into rotor thrusts, then into rotor-speed commands s = sqrt(T/T_max).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightrl import frames
+
+
+@dataclass
+class PIDGains:
+    kp: float = 5.0  # 1/s^2
+    kd: float = 3.6  # 1/s
+    ki: float = 1.5  # 1/s^3
+    k_att: float = 9.0  # 1/s
+    k_rate: float = 16.0  # 1/s
+    max_tilt_deg: float = 60.0
+    i_limit: float = 2.0  # m s, anti-windup bound on the integral
+    lead_s: float = 0.05  # look this far ahead on the reference
+
+
+class PIDController:
+    """Cascaded geometric controller for the quadrotor. Call `reset()` at each episode start,
+    then `act(env)` (or `controller(obs)` with the env given at construction) for each step."""
+
+    name = "pid"
+
+    def __init__(self, env, gains: PIDGains | None = None):
+        self.env = env.unwrapped
+        self.gains = gains or PIDGains()
+        spec = self.env.spec_aircraft
+        if not hasattr(spec, "physics"):
+            raise ValueError(f"the PID baseline has no model of aircraft {spec.name!r}")
+        self.phys = spec.physics(self.env.sim)
+        l, k = self.phys["arm"], self.phys["yaw_ratio"]
+        # [T, tau_x, tau_y, tau_z] = M @ rotor thrusts; rotors FR, RL, FL, RR (FR and RL spin CCW).
+        mix = np.array([[1, 1, 1, 1], [-l, l, l, -l], [-l, l, -l, l], [-k, -k, k, k]], float)
+        self.unmix = np.linalg.inv(mix)
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(3)
+
+    def __call__(self, obs=None) -> np.ndarray:
+        return self.act(self.env)
+
+    def act(self, env=None) -> np.ndarray:
+        env = (env or self.env).unwrapped
+        g, p = self.gains, self.phys
+        st = env.state
+        t = env.step_index * env.dt - env.config.lead_in_s
+        ref = env.reference.sample(t + g.lead_s)
+        e_p = ref.pos[0] - st.pos
+        e_v = ref.vel[0] - st.vel
+        self.integral = np.clip(self.integral + e_p * env.dt, -g.i_limit, g.i_limit)
+        a_cmd = ref.acc[0] + g.kp * e_p + g.kd * e_v + g.ki * self.integral
+        f = a_cmd + np.array([0.0, 0.0, p["g"]])
+        # Limit the tilt: keep the vertical part, scale the horizontal part.
+        max_h = f[2] * np.tan(np.deg2rad(g.max_tilt_deg)) if f[2] > 0 else 0.0
+        h = np.linalg.norm(f[:2])
+        if h > max_h and h > 0:
+            f[:2] *= max_h / h
+        if f[2] < 0.5:  # never command less than ~5% of weight upwards
+            f[2] = 0.5
+        r_ref = frames.quat_to_rotmat(ref.quat[0])
+        z_d = f / np.linalg.norm(f)
+        x_c = r_ref[:, 0] - z_d * (r_ref[:, 0] @ z_d)  # reference heading, projected
+        if np.linalg.norm(x_c) < 1e-6:
+            x_c = r_ref[:, 1]
+        x_c /= np.linalg.norm(x_c)
+        r_d = np.column_stack([x_c, np.cross(z_d, x_c), z_d])
+        rot = st.rot
+        e_r = 0.5 * _vee(r_d.T @ rot - rot.T @ r_d)
+        w_d = -g.k_att * e_r + ref.rates[0]
+        j = p["inertia"]
+        w = st.rates
+        tau = j * g.k_rate * (w_d - w) + np.cross(w, j * w)
+        thrust = p["mass"] * (f @ rot[:, 2])
+        rotor = self.unmix @ np.array([thrust, *tau])
+        speed = np.sqrt(np.clip(rotor, 0.0, p["max_thrust"]) / p["max_thrust"])
+        hover = env.hover
+        low, high = np.asarray(env.spec_aircraft.control_low), np.asarray(env.spec_aircraft.control_high)
+        action = np.where(speed >= hover, (speed - hover) / (high - hover), (speed - hover) / (hover - low))
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+def _vee(m: np.ndarray) -> np.ndarray:
+    return np.array([m[2, 1], m[0, 2], m[1, 0]])
+
+
+CONTROLLERS = {"pid": PIDController}
+
+
+def make_controller(name: str, env):
+    try:
+        return CONTROLLERS[name](env)
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r}; available: {', '.join(CONTROLLERS)}") from None
