@@ -1,13 +1,14 @@
 """Differential flatness of a thrust-vectoring vehicle: attitude and body rates from a path.
 
-The thrust axis is z_b = (acc + g e_z) / |acc + g e_z| and the heading fixes the rotation about
-it. Two heading constructions are offered, because each is singular when its reference axis lies
-along the thrust axis:
+The thrust axis is z_b = (acc + g e_z) / |acc + g e_z| and the yaw fixes the rotation about it,
+with x_c = (cos yaw, sin yaw, 0) and y_c = (-sin yaw, cos yaw, 0). Two conventions are offered,
+because each is singular somewhere:
 
-- "x" (Z-Y-X, the usual one): x_c = (cos yaw, sin yaw, 0), y_b = z_b x x_c / |.|,
-  x_b = y_b x z_b. Singular at pitch +-90 deg; right for circles, eights and funnels.
-- "y" (Z-X-Y): y_c = (-sin yaw, cos yaw, 0), x_b = y_c x z_b / |.|, y_b = z_b x x_b.
-  Singular at roll +-90 deg; right for loops in the vertical x-z plane.
+- "zyx": x_b = y_c x z_b / |.|, y_b = z_b x x_b. The nose stays in the vertical plane of the
+  heading, so the Z-Y-X Euler yaw of the attitude is the yaw (nose up to past vertical, as in a
+  loop, flips it by pi). Singular when z_b is along y_c (a 90 deg bank). The default.
+- "zxy": y_b = z_b x x_c / |.|, x_b = y_b x z_b (Mellinger & Kumar 2011). y_b stays
+  perpendicular to the heading. Singular when z_b is along x_c (90 deg nose up or down).
 
 Body rates come from the analytic derivative of that frame, built from the jerk and the yaw
 rate: with R = [x_b y_b z_b], dz_b/dt = q x_b - p y_b and dx_b/dt = r y_b - q z_b, hence
@@ -22,7 +23,7 @@ from flightrl.frames import rotmat_to_quat
 
 G = 9.80665
 E_Z = np.array([0.0, 0.0, 1.0])
-HEADING_AXES = ("x", "y")
+YAW_CONVENTIONS = ("zyx", "zxy")
 
 
 def _unit_with_rate(v: np.ndarray, v_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -37,7 +38,7 @@ def flat_attitude(
     jerk: np.ndarray,
     yaw: np.ndarray,
     yaw_rate: np.ndarray,
-    heading_axis: str = "x",
+    convention: str = "zyx",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Attitude quaternions (N, 4) (w >= 0) and body rates (N, 3) rad/s of a flat trajectory.
 
@@ -45,8 +46,10 @@ def flat_attitude(
     Where acc + g e_z vanishes (free fall) the thrust axis is undefined: results stay finite
     but are arbitrary there.
     """
-    if heading_axis not in HEADING_AXES:
-        raise ValueError(f"heading_axis={heading_axis!r}; valid choices: {', '.join(HEADING_AXES)}")
+    if convention not in YAW_CONVENTIONS:
+        raise ValueError(
+            f"convention={convention!r} is not valid; valid choices: {', '.join(YAW_CONVENTIONS)}"
+        )
     acc = np.atleast_2d(np.asarray(acc, dtype=float))
     jerk = np.atleast_2d(np.asarray(jerk, dtype=float))
     yaw = np.asarray(yaw, dtype=float).reshape(-1, 1)
@@ -57,7 +60,7 @@ def flat_attitude(
     zb, zb_dot = _unit_with_rate(f, jerk)
     c, s = np.cos(yaw), np.sin(yaw)
     zero = np.zeros_like(c)
-    if heading_axis == "x":
+    if convention == "zxy":
         xc = np.concatenate([c, s, zero], axis=-1)
         xc_dot = yaw_rate * np.concatenate([-s, c, zero], axis=-1)
         u = np.cross(zb, xc)

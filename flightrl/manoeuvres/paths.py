@@ -27,12 +27,11 @@ class PathManoeuvre(Manoeuvre):
 
     Subclasses give `_plan()` -> (total phase, cruise phase rate), `_curve(phase)`, and
     optionally `yaw_gain` (yaw = yaw_gain * phase, rad per unit phase). They must declare
-    `ramp` and `hold` parameters (s). The heading construction (`heading_axis`, see
-    `flatness.flat_attitude`) is "x" unless that comes close to its singularity on this path
-    and "y" does better (vertical loops).
+    `ramp` and `hold` parameters (s). `yaw_convention` (see `flatness.flat_attitude`) is "zyx"
+    unless that comes close to its singularity on this path and "zxy" keeps a larger margin.
     """
 
-    heading_axis: str = "x"
+    yaw_convention: str = "zyx"
     ramp: float
     hold: float
 
@@ -50,10 +49,10 @@ class PathManoeuvre(Manoeuvre):
         total, rate = self._plan()
         self._profile = PhaseProfile(total, rate, self.ramp, start=self.hold)
         self.duration = self._profile.end + self.hold
-        self.heading_axis = self._pick_heading_axis()
+        self.yaw_convention = self._pick_yaw_convention()
 
-    def _pick_heading_axis(self) -> str:
-        """'x' unless |z_b x x_c| gets below 0.5 somewhere and 'y' keeps a larger margin."""
+    def _pick_yaw_convention(self) -> str:
+        """'zyx' unless |y_c x z_b| drops below 0.5 on the path and 'zxy' does better."""
         ph, d1, d2, _ = (x[:, None] for x in self._profile(np.linspace(0, self.duration, 2001)))
         _, c1, c2, _ = self._curve(ph[:, 0])
         f = c2 * d1**2 + c1 * d2 + np.array([0.0, 0.0, G])
@@ -61,9 +60,9 @@ class PathManoeuvre(Manoeuvre):
         yaw = self.yaw_gain * ph[:, 0]
         xc = np.stack([np.cos(yaw), np.sin(yaw), 0.0 * yaw], axis=-1)
         yc = np.stack([-np.sin(yaw), np.cos(yaw), 0.0 * yaw], axis=-1)
-        margin_x = np.linalg.norm(np.cross(zb, xc), axis=-1).min()
-        margin_y = np.linalg.norm(np.cross(yc, zb), axis=-1).min()
-        return "x" if margin_x >= 0.5 or margin_x >= margin_y else "y"
+        margin_zyx = np.linalg.norm(np.cross(yc, zb), axis=-1).min()
+        margin_zxy = np.linalg.norm(np.cross(zb, xc), axis=-1).min()
+        return "zyx" if margin_zyx >= 0.5 or margin_zyx >= margin_zxy else "zxy"
 
     def _sample(self, t: np.ndarray) -> RefSample:
         ph, d1, d2, d3 = (x[:, None] for x in self._profile(t))
@@ -72,7 +71,7 @@ class PathManoeuvre(Manoeuvre):
         acc = c2 * d1**2 + c1 * d2
         jerk = c3 * d1**3 + 3.0 * c2 * d1 * d2 + c1 * d3
         yaw = self.yaw_gain * ph[:, 0]
-        quat, rates = flat_attitude(acc, jerk, yaw, self.yaw_gain * d1[:, 0], self.heading_axis)
+        quat, rates = flat_attitude(acc, jerk, yaw, self.yaw_gain * d1[:, 0], self.yaw_convention)
         return RefSample(t, c0, vel, acc, quat, rates, wrap_angle(yaw))
 
 

@@ -23,19 +23,33 @@ def min_jerk(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return s, s1, s2, s3
 
 
-def min_jerk_move(
-    t: np.ndarray, start: float, duration: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Min-jerk blend 0 -> 1 over [start, start + duration] s, with d/dt, d2/dt2, d3/dt3.
+def min_snap(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rest-to-rest septic s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7 and s', s'', s'''.
 
-    duration 0 gives a true step at `start` (derivatives zero).
+    Like `min_jerk`, but the third derivative is zero at both ends too, so a position move along
+    it has continuous flatness body rates.
+    """
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    s = u**4 * (35.0 - 84.0 * u + 70.0 * u**2 - 20.0 * u**3)
+    s1 = 140.0 * u**3 * (1.0 - u) ** 3
+    s2 = 420.0 * u**2 * (1.0 - u) ** 2 * (1.0 - 2.0 * u)
+    s3 = 840.0 * u * (1.0 - u) * (5.0 * u**2 - 5.0 * u + 1.0)
+    return s, s1, s2, s3
+
+
+def blend_move(
+    t: np.ndarray, start: float, duration: float, shape=min_jerk
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Blend 0 -> 1 over [start, start + duration] s, with d/dt, d2/dt2, d3/dt3.
+
+    shape: `min_jerk` or `min_snap`. duration 0 gives a true step at `start` (derivatives zero).
     """
     t = np.asarray(t, dtype=float)
     if duration <= 0.0:
         s = (t >= start).astype(float)
         z = np.zeros_like(t)
         return s, z, z, z.copy()
-    s, s1, s2, s3 = min_jerk((t - start) / duration)
+    s, s1, s2, s3 = shape((t - start) / duration)
     return s, s1 / duration, s2 / duration**2, s3 / duration**3
 
 

@@ -10,7 +10,7 @@ import numpy as np
 from flightrl.manoeuvres.base import RefSample, still_sample, wrap_angle
 from flightrl.manoeuvres.flatness import flat_attitude
 from flightrl.manoeuvres.params import Manoeuvre, param
-from flightrl.manoeuvres.profiles import min_jerk_move
+from flightrl.manoeuvres.profiles import blend_move, min_snap
 
 
 @dataclass
@@ -35,7 +35,8 @@ class Step(Manoeuvre):
     """Setpoint step by (dx, dy, dz, dyaw) at time `at`, then hold (rise/overshoot tests).
 
     With smooth = 0 the target jumps (velocity and acceleration stay zero); smooth > 0 makes
-    it a min-jerk move of that duration, e.g. hover-translate-hover is
+    it a rest-to-rest 7th-order (min-snap) move of that duration, so the flatness body rates
+    stay continuous, e.g. hover-translate-hover is
     `step:dx=5,dz=5,at=5,smooth=5,hold=5`.
     """
 
@@ -48,13 +49,13 @@ class Step(Manoeuvre):
     hold: float = param(
         5.0, "s", "hold after the step (or after the smoothed move)", low=0.0, strict=True
     )
-    smooth: float = param(0.0, "s", "min-jerk transition time, 0 = true step", low=0.0)
+    smooth: float = param(0.0, "s", "smooth transition time, 0 = true step", low=0.0)
 
     def _setup(self) -> None:
         self.duration = self.at + self.smooth + self.hold
 
     def _sample(self, t: np.ndarray) -> RefSample:
-        s, s1, s2, s3 = (x[:, None] for x in min_jerk_move(t, self.at, self.smooth))
+        s, s1, s2, s3 = (x[:, None] for x in blend_move(t, self.at, self.smooth, min_snap))
         d = np.array([self.dx, self.dy, self.dz])
         yaw, yaw_rate = self.dyaw * s[:, 0], self.dyaw * s1[:, 0]
         quat, rates = flat_attitude(d * s2, d * s3, yaw, yaw_rate)
