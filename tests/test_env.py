@@ -1,0 +1,139 @@
+"""FlightEnv: Gymnasium API compliance, determinism, robustness and bad input."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import flightrl
+from flightrl.envs import ENV_IDS, FlightEnv
+from flightrl.manoeuvres import make, save_csv
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_check_env_passes_without_warnings(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        check_env(env.unwrapped)
+    assert env.observation_space.shape == (sum(e - s for _, s, e in env.unwrapped.obs_layout),)
+
+
+def _actions(n, seed):
+    return np.random.default_rng(seed).uniform(-0.3, 0.3, (n, 4)).astype(np.float32)
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_same_seed_same_actions_bitwise_identical(env_id):
+    env_a, env_b = gym.make(env_id), gym.make(env_id)
+    env_b.reset(seed=123)  # a different history must not matter
+    for _ in range(30):
+        env_b.step(env_b.action_space.sample())
+    acts = _actions(60, 1)
+    oa, _ = env_a.reset(seed=7)
+    ob, _ = env_b.reset(seed=7)
+    assert oa.tobytes() == ob.tobytes()
+    for a in acts:
+        ra = env_a.step(a)
+        rb = env_b.step(a)
+        assert ra[0].tobytes() == rb[0].tobytes() and ra[1] == rb[1] and ra[2:4] == rb[2:4]
+        if ra[2] or ra[3]:
+            break
+    o1, _ = env_a.reset(seed=8)
+    o2, _ = env_b.reset(seed=9)
+    assert o1.tobytes() != o2.tobytes()
+
+
+def test_random_and_extreme_actions_never_produce_nan():
+    env = gym.make("flightrl/QuadTrack-v0", manoeuvre="power-loop")
+    rng = np.random.default_rng(0)
+    modes = ["random", "bang", "max", "min", "flip-sign"]
+    steps = crashes = 0
+    reasons = set()
+    obs, _ = env.reset(seed=0)
+    while steps < 10_000:
+        mode = modes[(steps // 500) % len(modes)]
+        a = {"random": rng.uniform(-1, 1, 4), "bang": rng.choice([-1.0, 1.0], 4),
+             "max": np.ones(4), "min": -np.ones(4),
+             "flip-sign": np.array([1.0, -1.0, 1.0, -1.0]) * (-1) ** steps}[mode] * 1.5
+        obs, r, term, trunc, info = env.step(a)
+        steps += 1
+        assert np.all(np.isfinite(obs)) and np.isfinite(r)
+        assert env.observation_space.contains(obs)
+        assert not (term and trunc)
+        if term:
+            assert info["termination"], "a crash must say why"
+            reasons.add(info["termination"])
+            crashes += 1
+        if term or trunc:
+            obs, _ = env.reset()
+            assert np.all(np.isfinite(obs)) and env.unwrapped.state.fault == ""
+    assert crashes > 10
+    assert reasons <= {"ground contact", "extreme body rate", "extreme speed", "nan",
+                       "position error beyond bound"}
+
+
+def test_hover_truncates_at_time_limit_not_terminates():
+    env = FlightEnv(manoeuvre="hover:duration=1", init={"pos": 0, "att": 0, "vel": 0, "rates": 0})
+    env.reset(seed=0)
+    for i in range(50):
+        _, _, term, trunc, info = env.step(np.zeros(4))
+        assert not term
+        assert trunc == (i == 49)
+    assert info["termination"] == ""
+    assert set(info["reward_terms"]) == {"pos", "vel", "att", "rate", "action", "smooth"}
+
+
+@pytest.mark.parametrize("bad", [
+    np.array([np.nan, 0, 0, 0]), np.array([0, np.inf, 0, 0]), np.zeros(3), np.zeros((1, 4)),
+    np.array(["a", "b", "c", "d"]), "hover", None,
+])
+def test_bad_actions_raise_value_error(bad):
+    env = FlightEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+
+
+def test_list_and_out_of_range_actions_are_coerced_and_clipped():
+    env = FlightEnv()
+    env.reset(seed=0)
+    env.step([5.0, -5.0, 0, 0])  # a list is accepted, values clipped to [-1, 1]
+    np.testing.assert_array_equal(env.prev_action, [1.0, -1.0, 0.0, 0.0])
+    env.step(np.zeros(4, dtype=np.int64))
+
+
+def test_bad_config_errors_name_the_problem():
+    with pytest.raises(ValueError, match="whole multiple"):
+        FlightEnv(agent_hz=30, sim_hz=1000)
+    with pytest.raises(ValueError, match="unknown FlightEnv option 'wnd'"):
+        FlightEnv(wnd="calm")
+    with pytest.raises(ValueError, match="unknown aircraft.*available: quadrotor"):
+        FlightEnv(aircraft="f16")
+
+
+def test_csv_reference_is_tracked(tmp_path):
+    path = tmp_path / "line.csv"
+    save_csv(make("step:dx=1,smooth=2,hold=1"), path)
+    env = FlightEnv(manoeuvre=str(path))
+    obs, _ = env.reset(seed=0)
+    assert env.max_steps == int(round(env.reference.duration * 50))
+    # The look-ahead block shows the target moving ahead along +x once the move starts.
+    look = env.obs_layout[2]
+    assert look[0] == "lookahead"
+    for _ in range(75):
+        obs, *_ = env.step(np.zeros(4))
+    assert env.reference_at(env.step_index)[0][0] > 0.0
+
+
+def test_stable_baselines3_td3_runs_unchanged():
+    from stable_baselines3 import TD3
+
+    env = gym.make("flightrl/QuadHover-v0")
+    model = TD3("MlpPolicy", env, learning_starts=100, policy_kwargs={"net_arch": [32, 32]},
+                seed=0, verbose=0)
+    model.learn(total_timesteps=500)
+    assert model.num_timesteps == 500
+    assert flightrl.__version__
