@@ -45,7 +45,7 @@ initial state), ``ic`` (object of floats/strings: the env/JSBSim ICs needed to r
 opaque), ``controller`` (str: controller or policy identity), ``episode_return`` (float),
 ``terminated``, ``truncated`` (bool), ``reason`` (str, "" if none), ``success`` (bool or null),
 ``action_names`` (list of A str, or empty), ``vehicle`` (object: geometry for visualisation,
-e.g. ``arm_length_m``, ``rotor_radius_m``), ``events`` (list of objects
+e.g. ``kind``, ``arm_length_m``, ``rotor_radius_m``; see ``flightrl.viz.rerun``), ``events`` (list of objects
 ``{"t": s, "kind": "gust" | "phase" | ..., "message": str}``), ``extra`` (object, free form).
 
 Readers accept any file whose ``schema_version`` is <= theirs and reject newer ones.

@@ -18,6 +18,7 @@ from flightrl.viz.rerun import (
     read_rrd_info,
     read_rrd_summary,
     recording_id,
+    vehicle_geometry,
 )
 
 F32 = dict(rtol=1e-6, atol=1e-5)
@@ -93,6 +94,9 @@ def test_save_writes_readable_recording(tmp_path):
 
     info = read_rrd_info(path)
     assert info["has_blueprint"]
+    assert ("3D", "/world") in info["views"] and ("TextLog", "/events") in info["views"]
+    assert {("TimeSeries", p) for p in ("/plots/pos_error", "/plots/action", "/plots/training",
+                                        "/plots/attitude/yaw")} <= set(info["views"])
     assert info["recording_ids"] == [recording_id("quad circle/ep 0")]
     props = info["properties"]
     assert props["recording"]["name"] == "quad circle/ep 0"
@@ -121,6 +125,17 @@ def test_helicopter_geometry_and_no_extras(tmp_path):
             "/world/vehicle/tail_rotor"} <= set(summary)
     assert "/world/vehicle/arms" not in summary
     assert not any(k.startswith("/plots/training") for k in summary)
+
+
+def test_vehicle_geometry_params():
+    # The aircraft registry spells sizes without the _m suffix.
+    (_, arms), (_, rotors), _ = vehicle_geometry("quadrotor", {"kind": "quadrotor",
+                                                                "arm_length": 0.3})
+    ends = np.array([strip[1] for strip in arms.strips.as_arrow_array().to_pylist()], float)
+    np.testing.assert_allclose(np.linalg.norm(ends, axis=1), 0.3, rtol=1e-6)
+    np.testing.assert_allclose(np.abs(ends[:, :2]), 0.3 / np.sqrt(2), rtol=1e-6)  # X layout
+    heli = dict(vehicle_geometry("custom", {"kind": "helicopter"}))
+    assert {"/world/vehicle/main_rotor", "/world/vehicle/tail_rotor"} <= set(heli)
 
 
 def test_chunks_then_episode_send_each_step_once(tmp_path):

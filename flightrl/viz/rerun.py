@@ -382,16 +382,37 @@ def _cached_static_scene(log: FlightLog) -> list[tuple[str, Any]]:
     return scene
 
 
+def is_helicopter(aircraft: str, vehicle: dict[str, Any] | None = None) -> bool:
+    """Helicopter if the aircraft name or ``vehicle["kind"]`` says so ("heli", "ah1s")."""
+    text = f"{aircraft or ''} {(vehicle or {}).get('kind', '')}".lower()
+    return "heli" in text or "ah1s" in text
+
+
+def vehicle_params(aircraft: str, vehicle: dict[str, Any] | None) -> dict[str, Any]:
+    """Geometry defaults updated by `vehicle`; keys may drop the ``_m`` suffix (``arm_length``)."""
+    defaults = DEFAULT_HELI if is_helicopter(aircraft, vehicle) else DEFAULT_QUAD
+    g = dict(defaults)
+    for key, value in (vehicle or {}).items():
+        full = key if key in defaults else f"{key}_m"
+        if full in defaults:
+            g[full] = value
+    return g
+
+
 def vehicle_geometry(aircraft: str, vehicle: dict[str, Any] | None) -> list[tuple[str, Any]]:
-    """Static body-frame geometry under /world/vehicle (quadrotor or helicopter)."""
-    name = (aircraft or "").lower()
-    if "heli" in name or "ah1s" in name:
-        g = {**DEFAULT_HELI, **(vehicle or {})}
+    """Static body-frame geometry under /world/vehicle (quadrotor or helicopter).
+
+    Quadrotor keys: arm_length_m (0.225), arm_angle_deg (45, X layout), rotor_radius_m (0.127),
+    n_rotors (4). Helicopter keys: main_rotor_radius_m (7.3), mast_height_m (1.2),
+    tail_boom_length_m (8.5), tail_rotor_radius_m (1.3), fuselage_half_size_m ([2.2, 0.5, 0.7]).
+    """
+    g = vehicle_params(aircraft, vehicle)
+    if is_helicopter(aircraft, vehicle):
         r_main, mast = float(g["main_rotor_radius_m"]), float(g["mast_height_m"])
         boom, r_tail = float(g["tail_boom_length_m"]), float(g["tail_rotor_radius_m"])
+        half = [float(x) for x in g["fuselage_half_size_m"]]
         return [
-            ("/world/vehicle/fuselage", rr.Boxes3D(half_sizes=[g["fuselage_half_size_m"]],
-                                                   colors=[GREY])),
+            ("/world/vehicle/fuselage", rr.Boxes3D(half_sizes=[half], colors=[GREY])),
             ("/world/vehicle/main_rotor", rr.LineStrips3D(
                 [_circle([0, 0, mast], r_main, "z"), [[0, 0, 0.5 * mast], [0, 0, mast]]],
                 colors=[BLUE, GREY], radii=0.03)),
@@ -399,10 +420,9 @@ def vehicle_geometry(aircraft: str, vehicle: dict[str, Any] | None) -> list[tupl
                 [[[0, 0, 0.2 * mast], [-boom, 0, 0.4 * mast]]], colors=[GREY], radii=0.08)),
             ("/world/vehicle/tail_rotor", rr.LineStrips3D(
                 [_circle([-boom, 0.3, 0.4 * mast], r_tail, "y")], colors=[ORANGE], radii=0.03)),
-            ("/world/vehicle/nose", rr.Arrows3D(vectors=[[2.0 * g["fuselage_half_size_m"][0], 0,
-                                                          0]], colors=[RED], radii=0.05)),
+            ("/world/vehicle/nose", rr.Arrows3D(vectors=[[2.0 * half[0], 0, 0]], colors=[RED],
+                                                radii=0.05)),
         ]
-    g = {**DEFAULT_QUAD, **(vehicle or {})}
     arm, r = float(g["arm_length_m"]), float(g["rotor_radius_m"])
     n = int(g["n_rotors"])
     angles = np.radians(float(g["arm_angle_deg"])) + 2 * np.pi * np.arange(n) / n
@@ -427,7 +447,7 @@ def series_names(log: FlightLog) -> dict[str, list[str]]:
         "/plots/attitude/roll": ["roll deg", "roll_ref deg"],
         "/plots/attitude/pitch": ["pitch deg", "pitch_ref deg"],
         "/plots/attitude/yaw": ["yaw deg", "yaw_ref deg"],
-        "/plots/rates": ["p deg/s", "q deg/s", "r deg/s", "p_ref", "q_ref", "r_ref"],
+        "/plots/rates": ["p deg/s", "q deg/s", "r deg/s", "p_ref deg/s", "q_ref deg/s", "r_ref deg/s"],
         "/plots/action": list(log.action_names) or [f"u{i}" for i in range(log.n_actions)],
         "/plots/reward": ["total", *log.reward_terms],
     }
@@ -639,25 +659,48 @@ def read_rrd_summary(path: str | os.PathLike) -> dict[str, int]:
 
 
 def read_rrd_info(path: str | os.PathLike) -> dict[str, Any]:
-    """Recording ids, whether a blueprint is stored, and the properties of a .rrd file."""
+    """Recording/application ids, the stored blueprint's views and the recording properties.
+
+    Returns ``{"recording_ids", "application_ids", "has_blueprint", "views": [(class, origin)],
+    "properties": {group: {name: value}}}``.
+    """
     reader, chunks = _reader(path)
     props: dict[str, Any] = {}
     for c in chunks:
         if c.entity_path.startswith("/__properties"):
             key = c.entity_path.removeprefix("/__properties").strip("/") or "recording"
-            row = c.to_record_batch().to_pydict()
-            for col, vals in row.items():
-                if col.startswith("rerun.") or not vals:
-                    continue
-                v = vals[-1]
-                props.setdefault(key, {})[col.split(":")[-1]] = v[0] if isinstance(
-                    v, list) and len(v) == 1 else v
+            for col, values in _data_columns(c):
+                v = values[-1]
+                props.setdefault(key, {})[col.split(":")[-1]] = (
+                    v[0] if isinstance(v, list) and len(v) == 1 else v)
+    views: list[tuple[str, str]] = []
+    for bp in reader.blueprints():
+        for c in reader.stream(store=bp).to_chunks():
+            cols = dict(_data_columns(c))
+            for cls, origin in zip(cols.get("ViewBlueprint:class_identifier", []),
+                                   cols.get("ViewBlueprint:space_origin", []), strict=False):
+                views.append((_first(cls), _first(origin)))
     return {
         "recording_ids": [s.recording_id for s in reader.recordings()],
         "application_ids": [s.application_id for s in reader.recordings()],
         "has_blueprint": bool(reader.blueprints()),
+        "views": sorted(views),
         "properties": props,
     }
+
+
+def _data_columns(chunk: Any) -> list[tuple[str, list]]:
+    """(component, per-row python values) of a chunk's data columns (index columns skipped)."""
+    batch = chunk.to_record_batch()
+    out = []
+    for f, col in zip(batch.schema, batch.columns, strict=True):
+        if (f.metadata or {}).get(b"rerun:kind") == b"data":
+            out.append((f.name, col.to_pylist()))
+    return out
+
+
+def _first(v: Any) -> Any:
+    return v[0] if isinstance(v, list) and v else v
 
 
 def read_rrd_column(path: str | os.PathLike, entity: str, component: str) -> np.ndarray:
@@ -738,10 +781,9 @@ def _short(value: Any, n: int = 60) -> str:
 
 def _vehicle_size(log: FlightLog) -> float:
     """Rough vehicle radius in m, to scale markers."""
-    name = (log.aircraft or "").lower()
-    if "heli" in name or "ah1s" in name:
-        return float({**DEFAULT_HELI, **log.vehicle}["main_rotor_radius_m"]) / 3.0
-    g = {**DEFAULT_QUAD, **log.vehicle}
+    g = vehicle_params(log.aircraft, log.vehicle)
+    if is_helicopter(log.aircraft, log.vehicle):
+        return float(g["main_rotor_radius_m"]) / 3.0
     return float(g["arm_length_m"]) + float(g["rotor_radius_m"])
 
 
