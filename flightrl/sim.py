@@ -24,7 +24,7 @@ from flightrl import frames
 
 FT = 0.3048  # m per ft
 KTS_PER_FPS = 0.592484
-_PACKAGE_AIRCRAFT = Path(__file__).resolve().parent / "aircraft"
+_PACKAGE_AIRCRAFT = Path(__file__).resolve().parent / "aircraft_models"
 _SOURCE_AIRCRAFT = Path(__file__).resolve().parent.parent / "aircraft"
 
 
@@ -139,7 +139,7 @@ class Simulator:
             "forces/fbx-total-lbs", "forces/fby-total-lbs", "forces/fbz-total-lbs",
             "inertia/mass-slugs",
         ]
-        self._state_nodes = [self.node(n) for n in names]
+        self._state_getters = [self.node(n).get_double_value for n in names]
         self._wind_nodes = [self.node(f"atmosphere/wind-{a}-fps") for a in ("north", "east", "down")]
         self._gust_nodes = [self.node(f"atmosphere/gust-{a}-fps") for a in ("north", "east", "down")]
         self.time = 0.0
@@ -216,9 +216,9 @@ class Simulator:
     # --------------------------------------------------------------------------------- state
     def state(self) -> State:
         """The current state, plus `fault`: '' when healthy, else the reason it is not."""
-        (ey, ez, agl, ve, vn, vd, phi, theta, psi, p, q, r, fx, fy, fz, mass) = (
-            n.get_double_value() for n in self._state_nodes
-        )
+        (ey, ez, agl, ve, vn, vd, phi, theta, psi, p, q, r, fx, fy, fz, mass) = [
+            get() for get in self._state_getters
+        ]
         w, x, y, z = frames.enu_flu_quat_from_ned_euler(phi, theta, psi)
         k = 4.448222 / (mass * 14.59390)  # specific force: lbf -> N over slug -> kg
         flat = np.array([
