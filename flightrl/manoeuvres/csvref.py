@@ -66,11 +66,9 @@ class CsvReference(Reference):
         if t.ndim != 1 or len(t) < 2 or t[0] != 0.0 or np.any(np.diff(t) <= 0):
             raise ValueError(f"{path}: t must be 1-D, start at 0, strictly increase, >= 2 samples")
         self.duration = float(t[-1])
-        self.columns = ["t", "x", "y", "z"]
         with np.errstate(all="ignore"):
             if vel is not None:
                 self._pos = CubicHermiteSpline(t, pos, vel)
-                self.columns += list(GROUPS["velocity"])
             else:
                 self._pos = CubicSpline(t, pos)
             self._yaw = None if yaw is None else CubicSpline(t, np.unwrap(yaw))
@@ -80,17 +78,17 @@ class CsvReference(Reference):
                 q = q / np.linalg.norm(q, axis=-1, keepdims=True)
                 self._rot = RotationSpline(t, Rotation.from_quat(q[:, [1, 2, 3, 0]]))
             self._rates = None if rates is None else PchipInterpolator(t, rates)
-        parts = [self._pos.c] + [getattr(f, "c", None) for f in (self._yaw, self._rates)]
-        if not all(np.all(np.isfinite(c)) for c in parts if c is not None):
+        polys = [self._pos, self._yaw, self._rates, getattr(self._rot, "interpolator", None)]
+        if not all(np.all(np.isfinite(f.c)) for f in polys if f is not None):
             raise ValueError(
-                f"{path}: samples cannot be interpolated (t steps too small or values too large)"
+                f"{path}: the samples cannot be interpolated in double precision (t steps too "
+                "small or values too large)"
             )
-        if yaw is not None:
-            self.columns.append("yaw")
-        if quat is not None:
-            self.columns += list(GROUPS["quaternion"])
-        if rates is not None:
-            self.columns += list(GROUPS["body-rate"])
+        present = set(REQUIRED) | ({"yaw"} if yaw is not None else set())
+        for group, values in (("quaternion", quat), ("velocity", vel), ("body-rate", rates)):
+            if values is not None:
+                present.update(GROUPS[group])
+        self.columns = [c for c in COLUMNS if c in present]  # the columns it was built from
 
     @property
     def spec(self) -> str:
