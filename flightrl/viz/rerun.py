@@ -27,6 +27,19 @@ Entity tree (world ENU, z up; body FLU; SI units unless the series name says oth
 
 Timelines: ``step`` (sequence) and ``sim_time`` (duration, s). The wall-clock ``log_time``
 timeline is off so files are reproducible.
+
+Usage::
+
+    sink = RerunSink("save", directory="logs/rerun")      # or RerunSink.from_spec("serve:9876")
+    ...                                                    # per step, for a live viewer:
+    if sink.live and len(recorder) % sink.chunk_steps == 0:
+        sink.log_chunk(recorder.view(aircraft=...), name)
+    sink.log_episode(recorder.finish(meta), name)          # whole episode (or the rest)
+    sink.close()                                           # files complete, server stopped
+
+Cost (2-core shared box, 1500 steps, all optional arrays): ``log_episode`` blocks the caller
+~12-20 ms in ``save`` mode and ~10-20 ms in ``serve`` / ``connect`` (connecting and finishing
+run on a worker thread); a live 100-step chunk ~5 ms. A sink is not thread-safe.
 """
 
 from __future__ import annotations
@@ -125,8 +138,9 @@ class RerunSink:
         self._host: rr.RecordingStream | None = None
         self._episodes: dict[str, _Episode] = {}
         self._warned: set[str] = set()
-        # Finishing a recording (file footer, gRPC flush) runs in Rust without the GIL; doing
-        # it on a worker thread takes ~6 ms per episode off the caller's critical path.
+        # Connecting and finishing a recording (file footer, gRPC flush) run in Rust without
+        # the GIL; a worker thread takes them off the caller's critical path (~6 ms per
+        # episode, and up to 5 s each when a viewer has just gone away).
         self._closer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rerun-close")
         self._pending: list[Future] = []
         self._failures: list[str] = []
@@ -246,7 +260,7 @@ class RerunSink:
     def _open(self, ep: _Episode, log: FlightLog, name: str) -> None:
         if self.mode == "connect" and not _reachable(*self._addr):
             self._warn_once(
-                "unreachable",
+                "viewer",
                 f"Rerun viewer at {self.url} is not reachable; episodes are not sent "
                 "until it is back (warned once)",
             )
@@ -266,8 +280,9 @@ class RerunSink:
             ep.tmp = Path(tmp)
             rec.save(ep.tmp, default_blueprint=bp)
         else:
-            assert self.url is not None
-            rec.connect_grpc(self.url, default_blueprint=bp)
+            # Connecting can block for seconds if the server is going away; the stream buffers
+            # what we log meanwhile and hands it to the gRPC sink once connected.
+            self._pending.append(self._closer.submit(self._connect, rec, bp))
         ep.rec = rec
         rec.send_recording_name(name)
         rec.send_property("episode", _any_values(_episode_properties(log, name)))
@@ -302,11 +317,20 @@ class RerunSink:
         if rec is None:
             return
         if self.mode == "connect" and not _reachable(*self._addr):
-            self._warn_once("lost", f"lost the Rerun viewer at {self.url} (warned once)")
+            self._warn_once("viewer", f"lost the Rerun viewer at {self.url}; episodes are not "
+                            "sent until it is back (warned once)")
         tmp, path, ep.tmp = ep.tmp, ep.path, None
         self._report_failures()
         self._pending = [f for f in self._pending if not f.done()]
         self._pending.append(self._closer.submit(self._finalize, rec, tmp, path))
+
+    def _connect(self, rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
+        """Worker thread: attach the gRPC sink."""
+        try:
+            rec.connect_grpc(self.url, default_blueprint=bp)
+        except Exception as e:  # noqa: BLE001 - reported from the caller's thread
+            self._failures.append(f"Rerun {self.mode} could not connect to {self.url}: {e} "
+                                  "(warned once)")
 
     def _finalize(self, rec: rr.RecordingStream, tmp: Path | None, path: Path | None) -> None:
         """Worker thread: finish the recording, then move the file into place."""
