@@ -190,12 +190,14 @@ class FlightLog:
             )
         if not isinstance(self.schema_version, int) or isinstance(self.schema_version, bool):
             raise ValueError(f"schema_version {self.schema_version!r} is not an int")
-        if self.seed is not None and not isinstance(self.seed, int):
+        if self.seed is not None and (
+            not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool)
+        ):
             raise ValueError(f"seed {self.seed!r} is not an int or None")
-        if self.success is not None and not isinstance(self.success, bool):
+        if self.success is not None and not isinstance(self.success, (bool, np.bool_)):
             raise ValueError(f"success {self.success!r} is not a bool or None")
         for name in ("terminated", "truncated"):
-            if not isinstance(getattr(self, name), bool):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} {getattr(self, name)!r} is not a bool")
         if not isinstance(self.reason, str):
             raise ValueError(f"reason {self.reason!r} is not a str")
