@@ -37,7 +37,7 @@ def _about_axis(
 
 @dataclass
 class Flip(Manoeuvre):
-    """In-place forward flip: n turns about the body lateral axis, min-jerk angle, position held.
+    """In-place forward flip: n turns about body y (min-jerk angle), position held.
 
     q(t) = q0 * exp(1/2 th(t) e_y) with th going 0 -> 2 pi n in n * flip_time s (positive about
     FLU +y is nose down, i.e. a forward flip).
@@ -60,7 +60,7 @@ class Flip(Manoeuvre):
 
 @dataclass
 class Roll(Flip):
-    """In-place roll: n turns about the body longitudinal axis (right side down), position held.
+    """In-place roll: n turns about body x (right side down, min-jerk), position held.
 
     q(t) = q0 * exp(1/2 th(t) e_x) with th min-jerk 0 -> 2 pi n in n * flip_time s.
     """
@@ -90,7 +90,7 @@ class Pirouette(Manoeuvre):
 
 @dataclass
 class InvertedHover(Manoeuvre):
-    """Helicopter inverted hover: min-jerk roll to upside down, hold in place, roll back."""
+    """Helicopter inverted hover: min-jerk roll to upside down, hold, roll back."""
 
     name: ClassVar[str] = "inverted-hover"
     inverted_time: float = param(15.0, "s", "time held upside down", low=0.0)

@@ -26,6 +26,13 @@ E_Z = np.array([0.0, 0.0, 1.0])
 YAW_CONVENTIONS = ("zyx", "zxy")
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (much cheaper than np.cross for small N)."""
+    ax, ay, az = a[:, 0], a[:, 1], a[:, 2]
+    bx, by, bz = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+
+
 def _unit_with_rate(v: np.ndarray, v_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """v / |v| and its time derivative; |v| is floored so singular points stay finite."""
     n = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
@@ -63,16 +70,16 @@ def flat_attitude(
     if convention == "zxy":
         xc = np.concatenate([c, s, zero], axis=-1)
         xc_dot = yaw_rate * np.concatenate([-s, c, zero], axis=-1)
-        u = np.cross(zb, xc)
-        yb, yb_dot = _unit_with_rate(u, np.cross(zb_dot, xc) + np.cross(zb, xc_dot))
-        xb = np.cross(yb, zb)
-        xb_dot = np.cross(yb_dot, zb) + np.cross(yb, zb_dot)
+        u = _cross(zb, xc)
+        yb, yb_dot = _unit_with_rate(u, _cross(zb_dot, xc) + _cross(zb, xc_dot))
+        xb = _cross(yb, zb)
+        xb_dot = _cross(yb_dot, zb) + _cross(yb, zb_dot)
     else:
         yc = np.concatenate([-s, c, zero], axis=-1)
         yc_dot = yaw_rate * np.concatenate([-c, -s, zero], axis=-1)
-        u = np.cross(yc, zb)
-        xb, xb_dot = _unit_with_rate(u, np.cross(yc_dot, zb) + np.cross(yc, zb_dot))
-        yb = np.cross(zb, xb)
+        u = _cross(yc, zb)
+        xb, xb_dot = _unit_with_rate(u, _cross(yc_dot, zb) + _cross(yc, zb_dot))
+        yb = _cross(zb, xb)
     rot = np.stack([xb, yb, zb], axis=-1)  # columns are the body axes in the world frame
     rates = np.stack(
         [

@@ -142,7 +142,7 @@ class Circle(_CirclePath):
 
 @dataclass
 class NoseInFunnel(_CirclePath):
-    """Helicopter nose-in funnel: circle with the nose at the centre, pitch ~ atan(v^2/(r g))."""
+    """Helicopter nose-in funnel: circle, nose at the centre, pitch ~ atan(v^2/(r g))."""
 
     name: ClassVar[str] = "nose-in-funnel"
     yaw_mode: ClassVar[str] = "centre"
@@ -155,7 +155,7 @@ class NoseInFunnel(_CirclePath):
 
 @dataclass
 class TailInFunnel(NoseInFunnel):
-    """Helicopter tail-in funnel: circle with the tail at the centre, pitch ~ atan(v^2/(r g))."""
+    """Helicopter tail-in funnel: circle, tail at the centre, pitch ~ atan(v^2/(r g))."""
 
     name: ClassVar[str] = "tail-in-funnel"
     yaw_mode: ClassVar[str] = "outward"
@@ -191,7 +191,7 @@ class Helix(PathManoeuvre):
 
 @dataclass
 class FigureEight(PathManoeuvre):
-    """Gerono lemniscate x = A (cos th - 1), y = (A/2) sin 2th (shifted to start at 0), yaw 0."""
+    """Gerono figure-eight x = A (cos th - 1), y = (A/2) sin 2th from the origin, yaw 0."""
 
     name: ClassVar[str] = "figure-eight"
     amplitude: float = param(2.0, "m", "half-width A along x", low=0.0, strict=True)
@@ -216,7 +216,7 @@ class FigureEight(PathManoeuvre):
 
 @dataclass
 class PowerLoop(PathManoeuvre):
-    """Vertical loop in the x-z plane: forward, up and over (inverted at the top), n loops."""
+    """Vertical loop in the x-z plane: forward, up and over (inverted at the top)."""
 
     name: ClassVar[str] = "power-loop"
     radius: float = param(1.5, "m", "loop radius", low=0.0, strict=True)

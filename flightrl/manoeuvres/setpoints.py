@@ -32,7 +32,7 @@ class Hover(Manoeuvre):
 
 @dataclass
 class Step(Manoeuvre):
-    """Setpoint step by (dx, dy, dz, dyaw) at time `at`, then hold (rise/overshoot tests).
+    """Setpoint step by (dx, dy, dz, dyaw) at time `at`, then hold (rise/overshoot).
 
     With smooth = 0 the target jumps (velocity and acceleration stay zero); smooth > 0 makes
     it a rest-to-rest 7th-order (min-snap) move of that duration, so the flatness body rates
