@@ -1,0 +1,513 @@
+"""DDPG / TD3 (and critic ensembles) in one file, CleanRL style.
+
+Target, with k rewards summed by the replay buffer (k = 1 unless n_step > 1):
+
+    y = r + gamma^k (1 - terminated) * min_i Q'_i(s', clip(pi'(s') + clip(eps, -c, c), -1, 1))
+
+A time-out (truncation) never zeroes the bootstrap: the buffer stores only ``terminated``.
+
+Critics: ``n_critics = 1`` is DDPG; 2 is TD3's clipped double Q (the actor ascends Q_1);
+N > 2 is an ensemble whose target takes the min over a random pair of target critics
+(``ensemble_target="pair"``, as REDQ) or over all of them (``"all"``), and whose actor ascends the
+mean of the N critics. All critics run as one batched matmul per layer.
+
+Typical use (the trainer owns the env loop)::
+
+    agent = DDPG(obs_dim, act_dim, preset("td3"), seed=0)
+    buffer = agent.make_buffer(capacity=1_000_000, n_envs=n_envs)
+    for step ...:
+        action = agent.explore(obs, global_step)          # uniform before learning_starts
+        ... env.step, buffer.add(obs, action, r, real_next_obs, terminated, truncated)
+        metrics = agent.train_step(buffer, global_step)   # runs gradient_steps per env step
+    agent.save_policy("policy.pt"); policy = load_policy("policy.pt")
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from flightrl.agents.noise import GaussianNoise, OUNoise, sigma_at
+from flightrl.agents.replay import Batch, ReplayBuffer
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
+POLICY_FORMAT = "flightrl-policy-v1"
+
+
+# --- configuration -----------------------------------------------------------------------------
+@dataclass
+class DDPGConfig:
+    """All hyperparameters. Defaults are TD3's (Fujimoto et al. 2018). Steps count env transitions."""
+
+    # networks
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"  # relu | tanh | elu | silu
+    critic_layer_norm: bool = False  # LayerNorm after each hidden critic layer
+    n_critics: int = 2  # 1 = DDPG, 2 = clipped double Q, > 2 = ensemble
+    ensemble_target: str = "pair"  # n_critics > 2: min over a random "pair" or over "all"
+    # optimisation
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    batch_size: int = 256
+    gamma: float = 0.99
+    tau: float = 0.005  # Polyak rate: phi' <- (1 - tau) phi' + tau phi
+    loss: str = "mse"  # mse | huber
+    huber_delta: float = 1.0
+    max_grad_norm: float | None = None  # clip both actor and critic gradients; None = off
+    policy_delay: int = 2  # actor and target updates every this many critic updates
+    target_noise: float = 0.2  # target policy smoothing std (action units); 0 = off
+    target_noise_clip: float = 0.5
+    gradient_steps: float = 1.0  # updates per env step (UTD ratio); 0.5 = one per 2 steps
+    learning_starts: int = 25_000  # uniform random actions and no updates before this step
+    # exploration
+    noise: str = "gaussian"  # gaussian | ou
+    sigma_init: float = 0.1
+    sigma_final: float = 0.1
+    sigma_schedule: str = "constant"  # constant | linear | exponential, over sigma_steps
+    sigma_steps: int = 1_000_000
+    ou_theta: float = 0.15
+    ou_dt: float = 1.0
+    # replay (used by make_buffer)
+    n_step: int = 1
+    prioritized: bool = False
+    per_alpha: float = 0.6
+    per_beta0: float = 0.4
+    per_beta_steps: int = 1_000_000  # gradient steps (buffer samples) until beta = 1
+    per_eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(int(h) for h in self.hidden)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field."""
+        checks = [
+            (len(self.hidden) >= 1 and all(h > 0 for h in self.hidden), "hidden must be >= 1 positive sizes"),
+            (self.activation in ACTIVATIONS, f"activation must be one of {sorted(ACTIVATIONS)}"),
+            (self.n_critics >= 1, "n_critics must be >= 1"),
+            (self.ensemble_target in ("pair", "all"), "ensemble_target must be 'pair' or 'all'"),
+            (self.actor_lr > 0 and self.critic_lr > 0, "actor_lr and critic_lr must be > 0"),
+            (self.batch_size >= 1, "batch_size must be >= 1"),
+            (0.0 <= self.gamma < 1.0, "gamma must be in [0, 1)"),
+            (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
+            (self.loss in ("mse", "huber"), "loss must be 'mse' or 'huber'"),
+            (self.huber_delta > 0, "huber_delta must be > 0"),
+            (self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or None"),
+            (self.policy_delay >= 1, "policy_delay must be >= 1"),
+            (self.target_noise >= 0 and self.target_noise_clip >= 0, "target_noise(_clip) must be >= 0"),
+            (self.gradient_steps > 0, "gradient_steps must be > 0"),
+            (self.learning_starts >= 0, "learning_starts must be >= 0"),
+            (self.noise in ("gaussian", "ou"), "noise must be 'gaussian' or 'ou'"),
+            (self.sigma_init >= 0 and self.sigma_final >= 0, "sigma_init/sigma_final must be >= 0"),
+            (self.sigma_schedule in ("constant", "linear", "exponential"),
+             "sigma_schedule must be constant | linear | exponential"),
+            (self.sigma_schedule != "exponential" or min(self.sigma_init, self.sigma_final) > 0,
+             "an exponential sigma schedule needs sigma_init > 0 and sigma_final > 0"),
+            (self.sigma_steps >= 1, "sigma_steps must be >= 1"),
+            (self.ou_theta > 0 and self.ou_dt > 0, "ou_theta and ou_dt must be > 0"),
+            (self.n_step >= 1, "n_step must be >= 1"),
+            (self.per_alpha >= 0 and 0 <= self.per_beta0 <= 1 and self.per_eps > 0,
+             "need per_alpha >= 0, per_beta0 in [0, 1], per_eps > 0"),
+            (self.per_beta_steps >= 1, "per_beta_steps must be >= 1"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(f"DDPGConfig: {msg}")
+
+
+PRESETS: dict[str, dict] = {
+    "ddpg": dict(n_critics=1, target_noise=0.0, policy_delay=1),
+    "td3": dict(n_critics=2, target_noise=0.2, target_noise_clip=0.5, policy_delay=2),
+}
+
+
+def preset(name: str, **overrides) -> DDPGConfig:
+    """``preset("ddpg")`` or ``preset("td3")``, with any field overridden by keyword."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    return DDPGConfig(**{**PRESETS[name], **overrides})
+
+
+# --- networks ----------------------------------------------------------------------------------
+def make_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str) -> nn.Sequential:
+    """Deterministic MLP policy obs -> action in [-1, 1] (tanh output)."""
+    layers: list[nn.Module] = []
+    sizes = (obs_dim, *hidden)
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [nn.Linear(a, b), ACTIVATIONS[activation]()]
+    return nn.Sequential(*layers, nn.Linear(sizes[-1], act_dim), nn.Tanh())
+
+
+class EnsembleLinear(nn.Module):
+    """N independent linear layers in one batched matmul: (B, in) or (N, B, in) -> (N, B, out).
+
+    Initialised like nn.Linear: U(-1/sqrt(in), 1/sqrt(in)) for weight and bias.
+    """
+
+    def __init__(self, n: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
+        weight, bias = self.weight, self.bias
+        if members is not None:
+            weight, bias = weight[members], bias[members]
+        if x.dim() == 2:  # same input for every member
+            x = x.expand(weight.shape[0], *x.shape)
+        return torch.baddbmm(bias, x, weight)
+
+
+class EnsembleLayerNorm(nn.Module):
+    """LayerNorm over features with a separate gain and bias per member: (N, B, h)."""
+
+    def __init__(self, n: int, features: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(n, 1, features))
+        self.bias = nn.Parameter(torch.zeros(n, 1, features))
+
+    def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
+        weight, bias = self.weight, self.bias
+        if members is not None:
+            weight, bias = weight[members], bias[members]
+        return F.layer_norm(x, x.shape[-1:]) * weight + bias
+
+
+class Critics(nn.Module):
+    """N critics Q_i(obs, action), evaluated together: returns (N, B)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: DDPGConfig) -> None:
+        super().__init__()
+        n, sizes = cfg.n_critics, (obs_dim + act_dim, *cfg.hidden)
+        layers: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            layers.append(EnsembleLinear(n, a, b))
+            if cfg.critic_layer_norm:
+                layers.append(EnsembleLayerNorm(n, b))
+            layers.append(ACTIVATIONS[cfg.activation]())
+        layers.append(EnsembleLinear(n, sizes[-1], 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, members: slice | None = None) -> torch.Tensor:
+        """Q values (N, B) of critics ``members`` (default all), e.g. ``slice(0, 1)`` for Q_1 only."""
+        x = torch.cat([obs, action], dim=-1)
+        for layer in self.net:
+            x = layer(x, members) if isinstance(layer, (EnsembleLinear, EnsembleLayerNorm)) else layer(x)
+        return x.squeeze(-1)
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """Fused Adam where the device supports it (CPU does in torch >= 2.4), else foreach."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+# --- agent -------------------------------------------------------------------------------------
+class DDPG:
+    """DDPG / TD3 agent. Actions are in [-1, 1]; obs is a float vector.
+
+    Reproducible: networks are initialised from ``seed`` (without touching torch's global RNG),
+    target smoothing noise uses a torch Generator, exploration and replay sampling use numpy
+    Generators, all seeded from ``seed`` and saved in :meth:`state_dict`.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        cfg: DDPGConfig | None = None,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> None:
+        self.cfg = cfg = cfg if cfg is not None else DDPGConfig()
+        cfg.validate()
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.device = torch.device(device)
+        self.seed = seed
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.actor = make_actor(obs_dim, act_dim, cfg.hidden, cfg.activation).to(self.device)
+            self.critic = Critics(obs_dim, act_dim, cfg).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
+        self._polyak_pairs = [
+            (list(self.actor_target.parameters()), list(self.actor.parameters())),
+            (list(self.critic_target.parameters()), list(self.critic.parameters())),
+        ]
+
+        self.gen = torch.Generator(device=self.device).manual_seed(seed)
+        explore_seed, sample_seed = np.random.SeedSequence(seed).spawn(2)
+        self.explore_rng = np.random.default_rng(explore_seed)  # random actions, exploration noise
+        self.sample_rng = np.random.default_rng(sample_seed)  # replay sampling
+        if cfg.noise == "ou":
+            self.noise: GaussianNoise | OUNoise = OUNoise(act_dim, cfg.ou_theta, cfg.ou_dt)
+        else:
+            self.noise = GaussianNoise(act_dim)
+
+        self.n_updates = 0  # critic updates done by update()
+        self.env_step = 0  # latest global env step seen by explore() / train_step()
+        self._sched_updates = 0  # updates train_step() has run (its UTD accumulator)
+        self._actor_loss = torch.zeros((), device=self.device)
+        self.last_td_abs: torch.Tensor | None = None  # (B,) |td| of the last update, mean over critics
+
+    # --- acting --------------------------------------------------------------------------------
+    def sigma(self, step: int | None = None) -> float:
+        """Exploration noise std at env ``step`` (default: the latest step seen)."""
+        c = self.cfg
+        step = self.env_step if step is None else step
+        return sigma_at(step, c.sigma_init, c.sigma_final, c.sigma_steps, c.sigma_schedule)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False, step: int | None = None) -> np.ndarray:
+        """Actions in [-1, 1], float32, shape (n, act_dim) for obs (n, obs_dim) ((act_dim,) for (obs_dim,)).
+
+        ``deterministic=True``: the actor alone (evaluation). Otherwise, at env ``step`` (default:
+        the latest step seen): uniform random before ``learning_starts``, then actor + noise with
+        the scheduled sigma, clipped to [-1, 1].
+        """
+        obs = np.asarray(obs, dtype=np.float32)
+        single = obs.ndim == 1
+        obs = obs.reshape(-1, self.obs_dim)
+        step = self.env_step if step is None else step
+        if not deterministic and step < self.cfg.learning_starts:
+            action = self.explore_rng.uniform(-1.0, 1.0, (len(obs), self.act_dim)).astype(np.float32)
+        else:
+            with torch.inference_mode():
+                action = self.actor(torch.from_numpy(obs).to(self.device)).cpu().numpy()
+            if not deterministic:
+                noise = self.noise.sample(self.sigma(step), self.explore_rng, len(obs))
+                action = np.clip(action + noise, -1.0, 1.0)
+        return action[0] if single else action
+
+    def explore(self, obs: np.ndarray, step: int) -> np.ndarray:
+        """Exploratory actions at global env ``step`` (records the step for schedules)."""
+        self.env_step = step
+        return self.act(obs, deterministic=False, step=step)
+
+    def reset_noise(self, mask: np.ndarray | None = None) -> None:
+        """Reset the OU state of envs whose episode ended (no-op for Gaussian noise)."""
+        self.noise.reset(mask)
+
+    # --- learning ------------------------------------------------------------------------------
+    def make_buffer(self, capacity: int, n_envs: int = 1) -> ReplayBuffer:
+        """A replay buffer with this config's gamma, n_step and prioritisation, on this device."""
+        c = self.cfg
+        return ReplayBuffer(
+            self.obs_dim, self.act_dim, capacity, n_envs=n_envs, n_step=c.n_step, gamma=c.gamma,
+            prioritized=c.prioritized, alpha=c.per_alpha, beta0=c.per_beta0,
+            beta_steps=c.per_beta_steps, eps=c.per_eps, device=self.device,
+        )
+
+    @torch.no_grad()
+    def target_action(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """pi'(s') plus clipped Gaussian smoothing noise, clipped to [-1, 1]."""
+        action = self.actor_target(next_obs)
+        if self.cfg.target_noise > 0:
+            noise = torch.randn(action.shape, generator=self.gen, device=self.device)
+            c = self.cfg.target_noise_clip
+            action = (action + (noise * self.cfg.target_noise).clamp_(-c, c)).clamp_(-1.0, 1.0)
+        return action
+
+    @torch.no_grad()
+    def target(self, reward: torch.Tensor, next_obs: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
+        """TD target y = reward + discount * min_i Q'_i(s', a'), with discount = gamma^k (1 - terminated)."""
+        q = self.critic_target(next_obs, self.target_action(next_obs))  # (N, B)
+        if self.cfg.n_critics > 2 and self.cfg.ensemble_target == "pair":
+            q = q[torch.randperm(self.cfg.n_critics, generator=self.gen, device=self.device)[:2]]
+        return reward + discount * q.amin(dim=0)
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One critic step; every ``policy_delay`` steps also one actor step and the Polyak update.
+
+        Returns detached 0-d tensors (no host sync): critic_loss, actor_loss (latest), q_mean,
+        td_abs. Call ``float()`` on them only when logging.
+        """
+        cfg = self.cfg
+        y = self.target(batch.reward, batch.next_obs, batch.discount)
+        q = self.critic(batch.obs, batch.action)  # (N, B)
+        td = q - y
+        if cfg.loss == "mse":
+            per_sample = td.square().sum(0)  # each critic has its own loss; sum them
+        else:
+            per_sample = F.huber_loss(q, y.expand_as(q), reduction="none", delta=cfg.huber_delta).sum(0)
+        if batch.weights is None:
+            critic_loss = per_sample.mean()
+        else:
+            critic_loss = (per_sample * batch.weights).mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        if cfg.max_grad_norm is not None:
+            nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm, foreach=True)
+        self.critic_opt.step()
+        self.n_updates += 1
+
+        if self.n_updates % cfg.policy_delay == 0:
+            self._actor_loss = self._actor_step(batch.obs)
+            for target, source in self._polyak_pairs:
+                polyak_(target, source, cfg.tau)
+
+        td = td.detach()
+        self.last_td_abs = td.abs().mean(0)
+        return {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": self._actor_loss,
+            "q_mean": q.detach().mean(),
+            "td_abs": self.last_td_abs.mean(),
+        }
+
+    def _actor_step(self, obs: torch.Tensor) -> torch.Tensor:
+        """Ascend Q_1 (n_critics <= 2) or the ensemble mean (n_critics > 2)."""
+        self.critic.requires_grad_(False)  # no critic weight gradients from the actor loss
+        members = slice(0, 1) if self.cfg.n_critics <= 2 else None
+        actor_loss = -self.critic(obs, self.actor(obs), members).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        if self.cfg.max_grad_norm is not None:
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.max_grad_norm, foreach=True)
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+        return actor_loss.detach()
+
+    def train_step(self, buffer: ReplayBuffer, env_steps: int) -> dict[str, torch.Tensor] | None:
+        """Run the updates owed at global env step ``env_steps`` under the UTD ratio.
+
+        Updates owed so far = floor(gradient_steps * (env_steps - learning_starts)); this call runs
+        the ones not yet run (so 0.5 gives one update every 2 env steps, 4 gives 4 per step, and a
+        trainer that calls every K steps gets them in a burst). Updates priorities if prioritised.
+        Returns the last update's metrics, or None if none ran.
+        """
+        self.env_step = env_steps
+        owed = math.floor(self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9)
+        if len(buffer) < self.cfg.batch_size:  # too little data: skip (no burst later)
+            self._sched_updates = owed
+            return None
+        metrics = None
+        while self._sched_updates < owed:
+            batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
+            metrics = self.update(batch)
+            if buffer.prioritized:
+                buffer.update_priorities(batch.indices, self.last_td_abs)
+            self._sched_updates += 1
+        return metrics
+
+    # --- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to resume bit for bit (except the replay buffer: ReplayBuffer.save).
+
+        Only tensors and plain python types: loadable with ``torch.load(weights_only=True)``.
+        """
+        return {
+            "config": dataclasses.asdict(self.cfg),
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "noise": self.noise.state_dict(),
+            "torch_gen": self.gen.get_state(),
+            "explore_rng": self.explore_rng.bit_generator.state,
+            "sample_rng": self.sample_rng.bit_generator.state,
+            "n_updates": self.n_updates,
+            "env_step": self.env_step,
+            "sched_updates": self._sched_updates,
+            "actor_loss": self._actor_loss,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`. Network shapes must match; learning rates stay this config's."""
+        saved = state["config"]
+        for key in ("hidden", "activation", "n_critics", "critic_layer_norm", "noise"):
+            mine = getattr(self.cfg, key)
+            if (tuple(saved[key]) if key == "hidden" else saved[key]) != mine:
+                raise ValueError(f"checkpoint has {key}={saved[key]!r}, this agent {getattr(self.cfg, key)!r}")
+        if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
+            raise ValueError(f"checkpoint has obs/act dims {(state['obs_dim'], state['act_dim'])}, "
+                             f"this agent {(self.obs_dim, self.act_dim)}")
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        for opt, lr in ((self.actor_opt, self.cfg.actor_lr), (self.critic_opt, self.cfg.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = lr
+        self.noise.load_state_dict(state["noise"])
+        self.gen.set_state(state["torch_gen"])
+        self.explore_rng.bit_generator.state = state["explore_rng"]
+        self.sample_rng.bit_generator.state = state["sample_rng"]
+        self.n_updates, self.env_step = int(state["n_updates"]), int(state["env_step"])
+        self._sched_updates = int(state["sched_updates"])
+        self._actor_loss = state["actor_loss"].to(self.device)
+
+    # --- policy export -------------------------------------------------------------------------
+    def actor_spec(self) -> dict:
+        """What is needed to rebuild the actor: obs_dim, act_dim, hidden, activation."""
+        return {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
+                "hidden": list(self.cfg.hidden), "activation": self.cfg.activation}
+
+    def save_policy(self, path: str | os.PathLike, extra: dict | None = None) -> None:
+        """Write a small ``policy.pt`` (actor weights + spec + ``extra``) atomically.
+
+        ``extra`` (e.g. observation normaliser statistics) must hold only tensors and plain python
+        types, so the file stays loadable with ``torch.load(weights_only=True)``.
+        """
+        payload = {
+            "format": POLICY_FORMAT,
+            "spec": self.actor_spec(),
+            "state_dict": {k: v.detach().cpu().clone() for k, v in self.actor.state_dict().items()},
+            "extra": extra or {},
+        }
+        path = os.fspath(path)
+        tmp = f"{path}.tmp{os.getpid()}"
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+
+
+@torch.no_grad()
+def polyak_(target: nn.Module | list[torch.Tensor], source: nn.Module | list[torch.Tensor], tau: float) -> None:
+    """In place: phi' <- (1 - tau) phi' + tau phi, one foreach kernel for all parameters."""
+    if isinstance(target, nn.Module):
+        target, source = list(target.parameters()), list(source.parameters())
+    torch._foreach_lerp_(target, source, tau)
+
+
+class Policy:
+    """A loaded actor: ``policy(obs) -> action`` on numpy arrays, deterministic, in [-1, 1]."""
+
+    def __init__(self, module: nn.Module, spec: dict, extra: dict | None = None, device: str = "cpu") -> None:
+        self.module, self.spec, self.extra = module.eval(), spec, extra or {}
+        self.device = torch.device(device)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        x = torch.from_numpy(obs.reshape(-1, self.spec["obs_dim"])).to(self.device)
+        with torch.inference_mode():
+            action = self.module(x).cpu().numpy()
+        return action[0] if obs.ndim == 1 else action
+
+
+def load_policy(path: str | os.PathLike, device: str = "cpu") -> Policy:
+    """Load a file from :meth:`DDPG.save_policy` with ``torch.load(weights_only=True)``."""
+    try:
+        payload = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # torch raises several types for bad files
+        raise ValueError(f"{os.fspath(path)}: cannot load policy: {e}") from e
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        raise ValueError(f"{os.fspath(path)}: not a flightrl policy file")
+    spec = payload["spec"]
+    actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"])
+    actor.load_state_dict(payload["state_dict"])
+    return Policy(actor.to(device), spec, payload.get("extra"), device)

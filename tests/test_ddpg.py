@@ -1,0 +1,401 @@
+"""DDPG / TD3 agent: config, target, Polyak, smoothing, updates, UTD, determinism, checkpoints, export."""
+
+from __future__ import annotations
+
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from flightrl.agents.ddpg import DDPG, DDPGConfig, load_policy, polyak_, preset
+from flightrl.agents.noise import OUNoise, sigma_at
+from flightrl.agents.replay import Batch, ReplayBuffer
+
+torch.set_num_threads(1)
+OBS, ACT = 5, 2
+
+
+def random_batch(n: int = 64, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        obs=torch.randn(n, OBS, generator=g),
+        action=torch.rand(n, ACT, generator=g) * 2 - 1,
+        reward=torch.randn(n, generator=g),
+        next_obs=torch.randn(n, OBS, generator=g),
+        discount=torch.full((n,), 0.99),
+        weights=None,
+        indices=np.arange(n),
+    )
+
+
+def filled_buffer(agent: DDPG, n: int = 500, seed: int = 0) -> ReplayBuffer:
+    rng = np.random.default_rng(seed)
+    buf = agent.make_buffer(n)
+    for _ in range(n):
+        buf.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), rng.normal(), rng.normal(size=OBS),
+                rng.random() < 0.05, rng.random() < 0.05)
+    return buf
+
+
+def set_constant_q(critic: torch.nn.Module, values) -> None:
+    """Make critic i output the constant values[i] (last layer: zero weight, bias = value)."""
+    last = critic.net[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor(values, dtype=torch.float32).view(-1, 1, 1))
+
+
+def params(agent: DDPG) -> list[torch.Tensor]:
+    mods = (agent.actor, agent.critic, agent.actor_target, agent.critic_target)
+    return [p.detach().clone() for m in mods for p in m.parameters()]
+
+
+# --- config --------------------------------------------------------------------------------------
+def test_presets():
+    d, t = preset("ddpg"), preset("td3")
+    assert (d.n_critics, d.target_noise, d.policy_delay) == (1, 0.0, 1)
+    assert (t.n_critics, t.target_noise, t.target_noise_clip, t.policy_delay) == (2, 0.2, 0.5, 2)
+    assert preset("td3", hidden=[64, 64]).hidden == (64, 64)
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("sac")
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [("tau", 0.0, "tau"), ("tau", 1.5, "tau"), ("gamma", 1.0, "gamma"), ("gamma", -0.1, "gamma"),
+     ("activation", "gelu", "activation"), ("loss", "l1", "loss"), ("n_critics", 0, "n_critics"),
+     ("gradient_steps", 0.0, "gradient_steps"), ("policy_delay", 0, "policy_delay"),
+     ("sigma_schedule", "cosine", "sigma_schedule"), ("noise", "pink", "noise"), ("hidden", (), "hidden")],
+)
+def test_config_validation(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        DDPGConfig(**{field: value})
+
+
+def test_exponential_schedule_needs_positive_sigmas():
+    with pytest.raises(ValueError, match="exponential"):
+        DDPGConfig(sigma_schedule="exponential", sigma_final=0.0)
+
+
+# --- target --------------------------------------------------------------------------------------
+def test_target_bootstraps_through_truncation_not_termination():
+    cfg = preset("td3", gamma=0.9, target_noise=0.0)
+    agent = DDPG(OBS, ACT, cfg)
+    set_constant_q(agent.critic_target, [5.0, 3.0])
+    buf = agent.make_buffer(8)
+    for r, term, trunc in [(1.0, False, False), (2.0, False, True), (3.0, True, False)]:
+        buf.add(np.zeros(OBS), np.zeros(ACT), r, np.ones(OBS), term, trunc)
+    b = buf.gather(np.arange(3))
+    y = agent.target(b.reward, b.next_obs, b.discount)
+    # min(5, 3) = 3; the truncated transition still bootstraps, the terminal one does not
+    torch.testing.assert_close(y, torch.tensor([1 + 0.9 * 3, 2 + 0.9 * 3, 3.0]))
+
+
+def test_single_critic_and_ensemble_targets():
+    b = random_batch(16)
+    one = DDPG(OBS, ACT, preset("ddpg"))
+    set_constant_q(one.critic_target, [4.0])
+    torch.testing.assert_close(one.target(b.reward, b.next_obs, b.discount), b.reward + 0.99 * 4.0)
+
+    values = [4.0, -1.0, 2.0, 7.0]
+    ens_all = DDPG(OBS, ACT, preset("td3", n_critics=4, ensemble_target="all"))
+    set_constant_q(ens_all.critic_target, values)
+    torch.testing.assert_close(ens_all.target(b.reward, b.next_obs, b.discount), b.reward + 0.99 * -1.0)
+
+    ens_pair = DDPG(OBS, ACT, preset("td3", n_critics=4, ensemble_target="pair"))
+    set_constant_q(ens_pair.critic_target, values)
+    pair_mins = {min(a, c) for i, a in enumerate(values) for c in values[i + 1 :]}
+    seen = set()
+    for _ in range(60):
+        q = ((ens_pair.target(b.reward, b.next_obs, b.discount) - b.reward) / 0.99)[0].item()
+        seen.add(round(q, 4))
+    assert seen <= pair_mins and len(seen) >= 3  # random pairs, min within the pair
+
+
+def test_target_smoothing_noise_stays_within_clip():
+    agent = DDPG(OBS, ACT, preset("td3", target_noise=5.0, target_noise_clip=0.3))
+    with torch.no_grad():  # actor target outputs tanh(0) = 0
+        agent.actor_target[-2].weight.zero_()
+        agent.actor_target[-2].bias.zero_()
+    a = agent.target_action(torch.randn(4000, OBS))
+    assert a.abs().max().item() == pytest.approx(0.3)
+    assert ((a.abs() - 0.3).abs() < 1e-6).float().mean() > 0.8  # huge std: mostly at the clip
+
+    agent = DDPG(OBS, ACT, preset("td3"))  # noise 0.2 clip 0.5 around pi'(s), then clamp to [-1, 1]
+    s = torch.randn(4000, OBS) * 10
+    base = agent.actor_target(s).detach()
+    a = agent.target_action(s)
+    assert (a - base).abs().max() <= 0.5 + 1e-6 and a.abs().max() <= 1.0
+    assert (a - base).std() > 0.1
+
+    plain = DDPG(OBS, ACT, preset("ddpg"))
+    torch.testing.assert_close(plain.target_action(s), plain.actor_target(s).detach())
+
+
+# --- updates -------------------------------------------------------------------------------------
+def td_loss(agent: DDPG, b: Batch) -> float:
+    with torch.no_grad():
+        y = agent.target(b.reward, b.next_obs, b.discount)
+        return ((agent.critic(b.obs, b.action) - y) ** 2).sum(0).mean().item()
+
+
+@pytest.mark.parametrize("loss", ["mse", "huber"])
+def test_updates_reduce_td_loss_on_a_fixed_batch(loss):
+    agent = DDPG(OBS, ACT, preset("td3", hidden=(64, 64), loss=loss, target_noise=0.0, critic_lr=1e-3))
+    b = random_batch(128)
+    before = td_loss(agent, b)
+    agent.update(b)  # n_updates = 1: no actor or target step with policy_delay 2
+    assert td_loss(agent, b) < before
+    for _ in range(150):
+        m = agent.update(b)
+    assert td_loss(agent, b) < 0.3 * before
+    assert set(m) == {"critic_loss", "actor_loss", "q_mean", "td_abs"}
+    assert all(isinstance(v, torch.Tensor) and v.dim() == 0 and not v.requires_grad for v in m.values())
+
+
+def test_polyak_tau_one_copies_exactly_and_general_tau_interpolates():
+    agent = DDPG(OBS, ACT, preset("ddpg", tau=1.0))
+    agent.update(random_batch())
+    for tgt, src in ((agent.actor_target, agent.actor), (agent.critic_target, agent.critic)):
+        for pt, ps in zip(tgt.parameters(), src.parameters(), strict=True):
+            assert torch.equal(pt, ps)
+
+    a, b = torch.nn.Linear(3, 3), torch.nn.Linear(3, 3)
+    old = [p.detach().clone() for p in a.parameters()]
+    polyak_(a, b, 0.25)
+    for pa, po, pb in zip(a.parameters(), old, b.parameters(), strict=True):
+        torch.testing.assert_close(pa, 0.75 * po + 0.25 * pb)
+
+
+def test_policy_delay_updates_actor_and_targets_every_other_step():
+    agent = DDPG(OBS, ACT, preset("td3"))
+    b = random_batch()
+    actor0 = [p.clone() for p in agent.actor.parameters()]
+    target0 = [p.clone() for p in agent.critic_target.parameters()]
+    agent.update(b)
+    assert all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), actor0, strict=True))
+    assert all(torch.equal(p, q) for p, q in zip(agent.critic_target.parameters(), target0, strict=True))
+    agent.update(b)
+    assert not all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), actor0, strict=True))
+    assert not all(torch.equal(p, q) for p, q in zip(agent.critic_target.parameters(), target0, strict=True))
+
+
+def test_actor_step_leaves_critic_gradients_untouched():
+    b = random_batch()
+    agent = DDPG(OBS, ACT, preset("ddpg"))  # policy_delay 1: an actor step follows every critic step
+    twin = DDPG(OBS, ACT, preset("ddpg"))
+    agent.update(b)
+    y = twin.target(b.reward, b.next_obs, b.discount)
+    ((twin.critic(b.obs, b.action) - y) ** 2).sum(0).mean().backward()  # the critic loss alone
+    for p, q in zip(agent.critic.parameters(), twin.critic.parameters(), strict=True):
+        assert p.requires_grad
+        torch.testing.assert_close(p.grad, q.grad)
+
+
+def test_train_step_follows_the_utd_ratio():
+    for utd, want in [(1.0, 30), (0.5, 15), (3.0, 90), (0.25, 7)]:
+        agent = DDPG(OBS, ACT, preset("td3", learning_starts=100, batch_size=32, gradient_steps=utd))
+        buf = filled_buffer(agent, 200)
+        for step in range(131):
+            agent.train_step(buf, step)
+        assert agent.n_updates == want, utd
+    # a trainer that calls every 10 steps gets the same number of updates, in bursts
+    agent = DDPG(OBS, ACT, preset("td3", learning_starts=100, batch_size=32, gradient_steps=0.5))
+    buf = filled_buffer(agent, 200)
+    for step in range(0, 131, 10):
+        agent.train_step(buf, step)
+    assert agent.n_updates == 15
+    assert agent.train_step(buf, 130) is None  # nothing more owed
+
+
+def test_train_step_updates_priorities():
+    agent = DDPG(OBS, ACT, preset("td3", learning_starts=0, batch_size=32, prioritized=True))
+    buf = filled_buffer(agent, 100)
+    assert buf.prioritized and np.allclose(buf.tree.leaves, 1.0)
+    m = agent.train_step(buf, 20)
+    assert agent.n_updates == 20 and m is not None
+    assert not np.allclose(buf.tree.leaves, 1.0)
+
+
+def test_make_buffer_uses_config():
+    agent = DDPG(OBS, ACT, preset("td3", n_step=3, gamma=0.95, prioritized=True, per_alpha=0.7))
+    buf = agent.make_buffer(64, n_envs=4)
+    assert (buf.n_step, buf.gamma, buf.prioritized, buf.alpha, buf.n_envs) == (3, 0.95, True, 0.7, 4)
+
+
+# --- acting and noise ----------------------------------------------------------------------------
+def test_act_shapes_range_and_warmup():
+    agent = DDPG(OBS, ACT, preset("td3", learning_starts=10, sigma_init=0.5))
+    obs = np.random.default_rng(0).normal(size=(7, OBS)).astype(np.float32) * 100
+    det = agent.act(obs, deterministic=True)
+    assert det.shape == (7, ACT) and det.dtype == np.float32 and np.abs(det).max() <= 1
+    assert agent.act(obs[0], deterministic=True).shape == (ACT,)
+    warm = agent.explore(obs, step=3)  # before learning_starts: uniform, unrelated to the actor
+    assert np.abs(warm).max() <= 1 and not np.allclose(warm, det, atol=0.3)
+    noisy = agent.explore(obs, step=10)
+    assert np.abs(noisy).max() <= 1 and 0 < np.abs(noisy - det).mean() < 1.0
+    np.testing.assert_array_equal(agent.act(obs, deterministic=True), det)  # eval: no noise
+
+
+def test_sigma_schedules():
+    assert sigma_at(500, 0.4, 0.1, 1000, "constant") == 0.4
+    assert sigma_at(500, 0.4, 0.1, 1000, "linear") == pytest.approx(0.25)
+    assert sigma_at(500, 0.4, 0.1, 1000, "exponential") == pytest.approx(0.2)
+    assert sigma_at(5000, 0.4, 0.1, 1000, "linear") == pytest.approx(0.1)
+    agent = DDPG(OBS, ACT, preset("td3", sigma_init=0.3, sigma_final=0.05, sigma_schedule="linear", sigma_steps=100))
+    assert agent.sigma(0) == pytest.approx(0.3) and agent.sigma(100) == pytest.approx(0.05)
+
+
+def test_ou_noise_is_correlated_and_resets():
+    ou = OUNoise(ACT, theta=0.15, dt=1.0)
+    rng = np.random.default_rng(0)
+    xs = np.stack([ou.sample(0.2, rng, 3) for _ in range(3000)])  # (T, 3, ACT)
+    lag1 = np.corrcoef(xs[:-1, 0, 0], xs[1:, 0, 0])[0, 1]
+    assert lag1 == pytest.approx(0.85, abs=0.05)  # 1 - theta dt
+    assert xs[500:, :, :].std() == pytest.approx(0.2 / np.sqrt(1 - 0.85**2), rel=0.15)
+    ou.reset(np.array([True, False, False]))
+    assert np.all(ou.x[0] == 0) and np.all(ou.x[1] != 0)
+    agent = DDPG(OBS, ACT, preset("td3", noise="ou", learning_starts=0))
+    agent.explore(np.zeros((2, OBS)), 0)
+    agent.reset_noise(np.array([False, True]))
+    assert np.all(agent.noise.x[1] == 0) and np.any(agent.noise.x[0] != 0)
+
+
+# --- determinism and checkpoints -----------------------------------------------------------------
+def short_run(seed: int, steps: int = 120, agent: DDPG | None = None, start: int = 0, buf=None):
+    cfg = preset("td3", hidden=(32, 32), learning_starts=40, batch_size=16, noise="ou")
+    agent = agent or DDPG(OBS, ACT, cfg, seed=seed)
+    buf = buf or agent.make_buffer(1000, n_envs=2)
+    env_rng = np.random.default_rng(123)
+    obs = env_rng.normal(size=(2, OBS))
+    for step in range(start, start + steps, 2):
+        a = agent.explore(obs, step)
+        nxt = 0.9 * obs + 0.1 * np.pad(a, ((0, 0), (0, OBS - ACT))) + 0.01 * env_rng.normal(size=(2, OBS))
+        buf.add(obs, a, -np.square(nxt).sum(1), nxt, np.zeros(2), np.zeros(2))
+        obs = nxt
+        agent.train_step(buf, step + 2)
+    return agent, buf
+
+
+def test_same_seed_reproduces_bit_for_bit_and_ignores_global_rng():
+    torch.manual_seed(1)
+    a, _ = short_run(seed=7)
+    torch.manual_seed(999)
+    np.random.seed(5)
+    b, _ = short_run(seed=7)
+    c, _ = short_run(seed=8)
+    assert a.n_updates == b.n_updates == 80
+    assert all(torch.equal(x, y) for x, y in zip(params(a), params(b), strict=True))
+    assert not all(torch.equal(x, y) for x, y in zip(params(a), params(c), strict=True))
+
+
+def test_state_dict_round_trip_resumes_identically():
+    a, buf = short_run(seed=3)
+    f = io.BytesIO()
+    torch.save(a.state_dict(), f)
+    f.seek(0)
+    state = torch.load(f, weights_only=True)  # only tensors and plain python types
+    b = DDPG(OBS, ACT, a.cfg, seed=12345)  # a different seed: everything must come from the state
+    b.load_state_dict(state)
+    assert (b.n_updates, b.env_step) == (a.n_updates, a.env_step)
+    buf_b = agent_buffer_copy(buf)
+    short_run(seed=3, steps=40, agent=a, start=120, buf=buf)
+    short_run(seed=3, steps=40, agent=b, start=120, buf=buf_b)
+    assert all(torch.equal(x, y) for x, y in zip(params(a), params(b), strict=True))
+    for oa, ob in ((a.actor_opt, b.actor_opt), (a.critic_opt, b.critic_opt)):
+        for sa, sb in zip(oa.state.values(), ob.state.values(), strict=True):
+            assert torch.equal(sa["exp_avg"], sb["exp_avg"])
+
+
+def agent_buffer_copy(buf: ReplayBuffer) -> ReplayBuffer:
+    other = ReplayBuffer(buf.obs_dim, buf.act_dim, buf.capacity, n_envs=buf.n_envs)
+    for name in ("obs", "action", "reward", "next_obs", "terminated", "done", "valid"):
+        getattr(other, name)[:] = getattr(buf, name)
+    other.pos, other.full, other.n_valid = buf.pos, buf.full, buf.n_valid
+    return other
+
+
+def test_load_state_dict_rejects_other_architecture():
+    a = DDPG(OBS, ACT, preset("td3", hidden=(32, 32)))
+    b = DDPG(OBS, ACT, preset("td3", hidden=(64, 64)))
+    with pytest.raises(ValueError, match="hidden"):
+        b.load_state_dict(a.state_dict())
+
+
+def test_policy_export_and_load(tmp_path):
+    agent = DDPG(OBS, ACT, preset("td3", hidden=(32, 16), activation="elu"))
+    agent.update(random_batch())
+    agent.update(random_batch())
+    path = tmp_path / "policy.pt"
+    agent.save_policy(path, extra={"obs_mean": torch.zeros(OBS), "note": "hover"})
+    raw = torch.load(path, weights_only=True)
+    assert raw["spec"] == {"obs_dim": OBS, "act_dim": ACT, "hidden": [32, 16], "activation": "elu"}
+    assert raw["spec"] == agent.actor_spec()
+    assert set(raw["state_dict"]) == set(agent.actor.state_dict())  # actor only, no critics
+    policy = load_policy(path)
+    obs = np.random.default_rng(0).normal(size=(9, OBS)).astype(np.float32)
+    np.testing.assert_array_equal(policy(obs), agent.act(obs, deterministic=True))
+    assert policy(obs[0]).shape == (ACT,) and policy.extra["note"] == "hover"
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="bad.pt"):
+        load_policy(bad)
+
+
+# --- learning ------------------------------------------------------------------------------------
+def evaluate(policy, episodes: int = 5) -> float:
+    env = gym.make("Pendulum-v1")
+    returns = []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=1000 + ep)
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(2.0 * policy(obs))
+            total += r
+            done = term or trunc
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+def train_pendulum(cfg: DDPGConfig, steps: int, seed: int = 0) -> DDPG:
+    env = gym.make("Pendulum-v1")  # torque in [-2, 2]: actions are scaled by 2
+    agent = DDPG(3, 1, cfg, seed=seed)
+    buf = agent.make_buffer(steps)
+    obs, _ = env.reset(seed=seed)
+    for step in range(steps):
+        action = agent.explore(obs[None], step)[0]
+        next_obs, reward, term, trunc, _ = env.step(2.0 * action)
+        buf.add(obs, action, reward, next_obs, term, trunc)  # next_obs is real, also at a time-out
+        obs = next_obs
+        if term or trunc:
+            obs, _ = env.reset()
+        agent.train_step(buf, step + 1)
+    return agent
+
+
+def test_td3_learns_pendulum():
+    """~10 s: 6000 steps of TD3 64x64 take Pendulum from about -1200 (random) to about -250."""
+    cfg = preset("td3", hidden=(64, 64), learning_starts=1000, batch_size=128, actor_lr=1e-3, critic_lr=1e-3)
+    rng = np.random.default_rng(0)
+    random_return = evaluate(lambda obs: rng.uniform(-1, 1, 1))
+    agent = train_pendulum(cfg, steps=6000)
+    trained = evaluate(lambda obs: agent.act(obs, deterministic=True))
+    assert random_return < -900
+    assert trained > -600 and trained > random_return + 500, (random_return, trained)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "overrides",
+    [dict(), dict(n_step=3), dict(prioritized=True, per_beta_steps=5000), dict(n_critics=5),
+     dict(noise="ou", sigma_init=0.3, sigma_final=0.05, sigma_schedule="exponential", sigma_steps=6000),
+     dict(loss="huber", critic_layer_norm=True)],
+)
+def test_variants_learn_pendulum(overrides):
+    base = dict(hidden=(64, 64), learning_starts=1000, batch_size=128, actor_lr=1e-3, critic_lr=1e-3)
+    for name in ("td3", "ddpg"):
+        agent = train_pendulum(preset(name, **{**base, **overrides}), steps=8000)
+        trained = evaluate(lambda obs, agent=agent: agent.act(obs, deterministic=True))
+        assert trained > -600, (name, overrides, trained)
