@@ -184,7 +184,7 @@ class FlightEnv(gym.Env):
         self._max_err2 = cfg.max_pos_error**2
         self._vecs = np.zeros((2 + cfg.lookahead, 3))
         self._obs = np.zeros(n_obs)
-        self._recorder = None
+        self._init_scale = 1.0
         self.state = None
         self.step_index = 0
 
@@ -216,10 +216,19 @@ class FlightEnv(gym.Env):
                 "rotT": np.ascontiguousarray(np.swapaxes(rot, 1, 2)), "block": block}
 
     # ------------------------------------------------------------------------------- API
+    def set_init_scale(self, scale: float) -> None:
+        """Scale the initial-offset bounds (a training curriculum); 1 = as configured."""
+        if not 0.0 <= scale <= 1.0:
+            raise ValueError(f"init scale must be in [0, 1], got {scale}")
+        self._init_scale = float(scale)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
-        r = self.config.init
+        c = self._init_scale
+        r = dataclasses.replace(self.config.init, pos=self.config.init.pos * c,
+                                att=self.config.init.att * c, vel=self.config.init.vel * c,
+                                rates=self.config.init.rates * c)
         ref = self._ref
         ic = InitialState(
             pos=ref["pos"][0] + _random_unit(rng) * rng.uniform(0.0, r.pos),

@@ -1,0 +1,139 @@
+"""Dataclass configs from TOML: unknown keys and wrong types are errors that name the key.
+
+`from_dict(cls, data, where)` builds a (possibly nested) dataclass from a dict, checking every
+key and type; `to_toml(obj)` writes it back, so a run's `config.toml` is the full resolved config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+
+def load_toml(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from None
+
+
+def _check(value: Any, tp: Any, key: str) -> Any:
+    """Coerce/validate one value against a type hint; ValueError naming the key on mismatch."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _check(value, a, key)
+            except ValueError as e:
+                errors.append(str(e))
+        raise ValueError(errors[0] if errors else f"{key}: bad value {value!r}")
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ValueError(f"{key}: expected a table, got {type(value).__name__}")
+        return from_dict(tp, value, key)
+    if origin is tuple or tp is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{key}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        inner = args[0] if args else Any
+        return tuple(_check(v, inner, f"{key}[{i}]") for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{key}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"{key}: must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls, data: dict, where: str = ""):
+    """Build dataclass `cls` from `data`, recursing into nested dataclass fields."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        full = f"{where}.{key}" if where else key
+        if key not in fields:
+            raise ValueError(f"unknown config key {full!r}; valid keys here: {', '.join(fields)}")
+        kwargs[key] = _check(value, hints[key], full)
+    try:
+        return cls(**kwargs)
+    except ValueError as e:
+        raise ValueError(f"{where or cls.__name__}: {e}") from None
+
+
+def merge(base, data: dict, where: str = ""):
+    """A copy of dataclass `base` with the (nested) keys in `data` replaced."""
+    hints = typing.get_type_hints(type(base))
+    fields = {f.name for f in dataclasses.fields(base)}
+    changes = {}
+    for key, value in data.items():
+        full = f"{where}.{key}" if where else key
+        if key not in fields:
+            raise ValueError(f"unknown config key {full!r}; valid keys here: {', '.join(sorted(fields))}")
+        current = getattr(base, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            changes[key] = merge(current, value, full)
+        else:
+            changes[key] = _check(value, hints[key], full)
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as e:
+        raise ValueError(f"{where or type(base).__name__}: {e}") from None
+
+
+def to_toml(obj, table: str = "") -> str:
+    """TOML text of a (nested) dataclass; None values are left out."""
+    scalars, tables = [], []
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            tables.append(to_toml(v, f"{table}.{f.name}" if table else f.name))
+        elif v is not None:
+            scalars.append(f"{f.name} = {_toml_value(v)}")
+    head = [f"[{table}]"] if table and scalars else []
+    parts = ["\n".join(head + scalars)] if scalars else []
+    return "\n\n".join(parts + tables)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")

@@ -1,0 +1,511 @@
+"""`flightrl train`: off-policy training (DDPG / TD3) with checkpoints, resume and evaluation.
+
+    flightrl train [--config FILE.toml] [--aircraft A] [--manoeuvre SPEC] [--algo ddpg|td3]
+                   [--steps N] [--seed S] [--envs N] [--run NAME] [--resume RUN_DIR]
+                   [--rerun off|save|serve|connect]
+
+With no flags it trains the embedded default: a quadrotor hover policy (`DEFAULT_CONFIG`).
+The run directory `logs/<run>/` holds:
+
+    config.toml       the full resolved config
+    metrics.jsonl     one JSON object per line: kind "train" (losses, Q, TD error, reward terms,
+                      steps/s), "eval" (eval metrics), "checkpoint"
+    checkpoints/      last.pt (agent: networks, targets, optimisers, RNG states, step counter) and
+                      buffer-<step>.npz (the replay buffer), written atomically
+    policy.pt         the best policy by evaluation (actor + observation spec), for `flightrl eval`
+    policy_last.pt    the latest policy
+    eval/             evaluation flight logs and recordings
+
+Collection runs `envs` environments in worker processes (Gymnasium AsyncVectorEnv, same-step
+autoreset, so the real final observation of every episode goes into the buffer) while the learner
+updates in the main process: stepping and learning overlap on two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from flightrl.agents.ddpg import DDPG, DDPGConfig, PRESETS
+from flightrl.config import from_dict, load_toml, merge, to_toml
+from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
+
+
+@dataclass
+class TrainSettings:
+    """The trainer's own settings. Steps count env transitions (all envs together)."""
+
+    run: str = "quad-hover"
+    algo: str = "td3"
+    steps: int = 200_000
+    seed: int = 0
+    envs: int = 2
+    buffer_size: int = 1_000_000
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    eval_manoeuvre: str = ""  # "" = the training manoeuvre
+    checkpoint_every: int = 20_000
+    save_buffer: bool = True
+    log_every: int = 1_000
+    torch_threads: int = 1
+    # Curriculum: initial-offset bounds grow linearly from `curriculum_start` x the configured
+    # ones to 1x over the first `curriculum_steps` steps (0 = off).
+    curriculum_start: float = 1.0
+    curriculum_steps: int = 0
+    logdir: str = "logs"
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.algo in PRESETS, f"algo must be one of {sorted(PRESETS)}"),
+            (self.steps > 0, "steps must be > 0"),
+            (self.envs >= 1, "envs must be >= 1"),
+            (self.buffer_size >= self.envs, "buffer_size must be >= envs"),
+            (self.eval_every > 0 and self.checkpoint_every > 0 and self.log_every > 0,
+             "eval_every, checkpoint_every and log_every must be > 0"),
+            (self.eval_episodes >= 1, "eval_episodes must be >= 1"),
+            (self.torch_threads >= 1, "torch_threads must be >= 1"),
+            (0.0 < self.curriculum_start <= 1.0, "curriculum_start must be in (0, 1]"),
+            (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
+            (bool(self.run) and "/" not in self.run, "run must be a non-empty name without '/'"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(f"train.{msg}")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs: `[train]`, `[env]` (FlightEnv's EnvConfig) and `[agent]`."""
+
+    train: TrainSettings = field(default_factory=TrainSettings)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: DDPGConfig = field(default_factory=DDPGConfig)
+
+
+# The embedded default: quadrotor hover from 1 m / 15 deg offsets.
+DEFAULT_CONFIG = TrainConfig(
+    train=TrainSettings(run="quad-hover", algo="td3", steps=150_000, envs=2, eval_every=10_000,
+                        curriculum_start=0.3, curriculum_steps=60_000),
+    env=EnvConfig(
+        aircraft="quadrotor", manoeuvre="hover:duration=10",
+        init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
+        reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.02, action=0.02,
+                             smooth=0.2, crash_penalty=20.0),
+    ),
+    agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=1e-3, critic_lr=1e-3,
+                     gamma=0.98, tau=0.005, learning_starts=5_000, sigma_init=0.3,
+                     sigma_final=0.05, sigma_schedule="linear", sigma_steps=100_000),
+)
+
+
+def resolve_config(path: str | None = None, overrides: dict | None = None,
+                   base: TrainConfig | None = None) -> TrainConfig:
+    """The default (or `base`) config, then the TOML file, then CLI overrides (nested dicts)."""
+    cfg = base or DEFAULT_CONFIG
+    if path:
+        data = load_toml(path)
+        cfg = merge(cfg, data)
+        if "algo" in data.get("train", {}) and "agent" not in data:
+            pass
+    if overrides:
+        cfg = merge(cfg, overrides)
+    algo = cfg.train.algo
+    preset = {k: v for k, v in PRESETS[algo].items()}
+    explicit = (load_toml(path).get("agent", {}) if path else {}) | (overrides or {}).get("agent", {})
+    agent = dataclasses.replace(cfg.agent, **{k: v for k, v in preset.items() if k not in explicit})
+    cfg = dataclasses.replace(cfg, agent=agent)
+    cfg.env.validate()
+    return cfg
+
+
+# ------------------------------------------------------------------------------------ files
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_torch_save(obj, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A checkpoint dict, or a ValueError naming the file if it is corrupt or not ours."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no checkpoint at {path}") from None
+    except Exception as e:
+        raise ValueError(f"{path}: corrupt or unreadable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a flightrl checkpoint")
+    return ckpt
+
+
+CHECKPOINT_FORMAT = "flightrl-checkpoint-v1"
+
+
+class MetricsLog:
+    """Append-only metrics.jsonl; each line is flushed and fsynced so a kill loses nothing."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.f = open(path, "a", buffering=1)
+
+    def write(self, kind: str, step: int, **values) -> None:
+        row = {"kind": kind, "step": step, "time": round(time.time(), 3), **values}
+        self.f.write(json.dumps(row, default=float) + "\n")
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+# ----------------------------------------------------------------------------------- trainer
+def make_env_fn(env_cfg: EnvConfig):
+    def fn():
+        return FlightEnv(config=env_cfg)
+
+    return fn
+
+
+class Trainer:
+    """One training run: collection, learning, evaluation, checkpoints."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool = False,
+                 rerun: str = "off", rerun_url: str | None = None, progress: bool = True):
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.resume = resume
+        self.rerun, self.rerun_url = rerun, rerun_url
+        self.progress = progress
+        self.ckpt_dir = run_dir / "checkpoints"
+        self._stop_signal: int | None = None
+
+    # ------------------------------------------------------------------------------ set-up
+    def _prepare_dir(self) -> None:
+        try:
+            self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.run_dir / ".write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as e:
+            raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
+        if not self.resume:
+            _atomic_write_bytes(self.run_dir / "config.toml", to_toml(self.cfg).encode() + b"\n")
+
+    def _eval_env_cfg(self, scale: float = 1.0) -> EnvConfig:
+        t = self.cfg.train
+        env = self.cfg.env
+        if t.eval_manoeuvre:
+            env = dataclasses.replace(env, manoeuvre=t.eval_manoeuvre)
+        return env
+
+    def run(self) -> dict:
+        cfg, t = self.cfg, self.cfg.train
+        torch.set_num_threads(t.torch_threads)
+        self._prepare_dir()
+        probe = FlightEnv(config=cfg.env)
+        obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+        self.obs_layout = [list(x) for x in probe.obs_layout]
+        probe.close()
+        agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed)
+        buffer = agent.make_buffer(min(t.buffer_size, max(t.steps, t.envs)), n_envs=t.envs)
+        step, best, episodes = 0, -math.inf, 0
+        if self.resume:
+            step, best, episodes = self._restore(agent, buffer)
+        self.agent, self.buffer = agent, buffer
+        mlog = MetricsLog(self.run_dir / "metrics.jsonl")
+        print(buffer.describe(), file=sys.stderr)
+        print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
+              f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
+
+        envs = gym.vector.AsyncVectorEnv(
+            [make_env_fn(cfg.env) for _ in range(t.envs)],
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, context="fork" if os.name != "nt" else None,
+        ) if t.envs > 1 else gym.vector.SyncVectorEnv(
+            [make_env_fn(cfg.env)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        self._apply_curriculum(envs, step)
+        # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
+        obs, _ = envs.reset(seed=[t.seed * 1_000_003 + step + i for i in range(t.envs)])
+        ep_ret = np.zeros(t.envs)
+        recent_returns: list[float] = []
+        last_eval: dict = {}
+        old_handlers = self._install_signals()
+        bar = _progress(t.steps, step, self.progress)
+        t_start, step_start = time.perf_counter(), step
+        sums: dict[str, float] = {}
+        n_sums = 0
+        next_ckpt = (step // t.checkpoint_every + 1) * t.checkpoint_every
+        next_eval = (step // t.eval_every + 1) * t.eval_every
+        next_log = step + t.log_every
+        metrics = None
+        try:
+            while step < t.steps and self._stop_signal is None:
+                actions = agent.explore(obs, step)
+                envs.step_async(actions)
+                metrics = agent.train_step(buffer, step) or metrics  # overlaps with env stepping
+                next_obs, rew, term, trunc, infos = envs.step_wait()
+                done = term | trunc
+                real_next = next_obs
+                if done.any():
+                    real_next = next_obs.copy()
+                    for i in np.flatnonzero(done):
+                        real_next[i] = infos["final_obs"][i]
+                buffer.add(obs, actions, rew, real_next, term, trunc)
+                obs = next_obs
+                ep_ret += rew
+                for i in np.flatnonzero(done):
+                    recent_returns = (recent_returns + [float(ep_ret[i])])[-20:]
+                    ep_ret[i] = 0.0
+                    episodes += 1
+                if done.any():
+                    agent.reset_noise(done)
+                terms = infos.get("reward_terms")
+                if terms:
+                    for k, v in terms.items():
+                        if not k.startswith("_"):  # skip the vector env's "_name" masks
+                            sums[k] = sums.get(k, 0.0) + float(np.mean(v))
+                    n_sums += 1
+                step += t.envs
+                bar.update(t.envs)
+                if step >= next_log:
+                    next_log += t.log_every
+                    elapsed = time.perf_counter() - t_start
+                    row = {k: float(v) for k, v in (metrics or {}).items()}
+                    row.update({f"reward_{k}": v / max(n_sums, 1) for k, v in sums.items()})
+                    sums, n_sums = {}, 0
+                    row.update(sps=(step - step_start) / max(elapsed, 1e-9), episodes=episodes,
+                               sigma=agent.sigma(step), updates=agent.n_updates,
+                               ep_return=float(np.mean(recent_returns)) if recent_returns else None)
+                    mlog.write("train", step, **row)
+                    bar.set_postfix(_postfix(row, last_eval), refresh=False)
+                    self._apply_curriculum(envs, step)
+                if step >= next_eval:
+                    next_eval += t.eval_every
+                    last_eval = self._evaluate(step)
+                    mlog.write("eval", step, **last_eval)
+                    agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step))
+                    score = _score(last_eval)
+                    if score > best:
+                        best = score
+                        agent.save_policy(self.run_dir / "policy.pt", self._policy_extra(step, last_eval))
+                    bar.set_postfix(_postfix({}, last_eval), refresh=False)
+                if step >= next_ckpt:
+                    next_ckpt += t.checkpoint_every
+                    self._checkpoint(agent, buffer, step, best, episodes)
+                    mlog.write("checkpoint", step)
+        finally:
+            bar.close()
+            envs.close()
+            self._restore_signals(old_handlers)
+        self._checkpoint(agent, buffer, step, best, episodes)
+        mlog.write("checkpoint", step, final=True)
+        if not (self.run_dir / "policy.pt").exists() or self._stop_signal is None:
+            last_eval = self._evaluate(step)
+            mlog.write("eval", step, **last_eval)
+            agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step))
+            if _score(last_eval) > best:
+                best = _score(last_eval)
+                agent.save_policy(self.run_dir / "policy.pt", self._policy_extra(step, last_eval))
+        mlog.close()
+        wall = time.perf_counter() - t_start
+        return {"step": step, "wall_s": wall, "interrupted": self._stop_signal is not None,
+                "signal": self._stop_signal, "last_eval": last_eval, "best_score": best}
+
+    # ---------------------------------------------------------------------------- pieces
+    def _apply_curriculum(self, envs, step: int) -> None:
+        t = self.cfg.train
+        if t.curriculum_steps <= 0:
+            return
+        frac = min(1.0, step / t.curriculum_steps)
+        scale = t.curriculum_start + (1.0 - t.curriculum_start) * frac
+        envs.call("set_init_scale", scale)
+
+    def _policy_extra(self, step: int, ev: dict | None = None) -> dict:
+        return {"obs_layout": self.obs_layout, "aircraft": self.cfg.env.aircraft,
+                "manoeuvre": self.cfg.env.manoeuvre, "step": step, "algo": self.cfg.train.algo,
+                "agent_hz": self.cfg.env.agent_hz, "sim_hz": self.cfg.env.sim_hz,
+                "lookahead": self.cfg.env.lookahead, "lookahead_s": self.cfg.env.lookahead_s,
+                "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
+
+    def _evaluate(self, step: int) -> dict:
+        """Deterministic episodes on the training manoeuvre with fixed seeds."""
+        from flightrl.metrics import aggregate, episode_metrics
+        from flightrl.rollout import rollout, track
+
+        t = self.cfg.train
+        env = FlightEnv(config=self._eval_env_cfg())
+        agent = self.agent
+
+        def policy(o):
+            return agent.act(o, deterministic=True)
+
+        rows = []
+        for i in range(t.eval_episodes):
+            log = rollout(env, policy, seed=10_000 + i, controller=f"{t.algo}@{step}")
+            rows.append(episode_metrics(track(log)))
+        env.close()
+        agg = aggregate(rows)
+        m = agg["metrics"]
+        return {
+            "success_rate": agg["success_rate"], "crash_rate": agg["crash_rate"],
+            "pos_rmse_m": m["pos_rmse_m"]["mean"], "pos_rmse_worst_m": m["pos_rmse_m"]["worst"],
+            "pos_max_m": m["pos_max_m"]["worst"], "att_rms_deg": m["att_rms_deg"]["mean"],
+            "episodes": t.eval_episodes,
+        }
+
+    def _checkpoint(self, agent: DDPG, buffer, step: int, best: float, episodes: int) -> None:
+        """Buffer first (new file), then the checkpoint that names it, then drop older buffers."""
+        t = self.cfg.train
+        buf_name = None
+        if t.save_buffer:
+            buf_name = f"buffer-{step}.npz"
+            buffer.save(self.ckpt_dir / buf_name)
+        ckpt = {
+            "format": CHECKPOINT_FORMAT, "step": step, "best": best, "episodes": episodes,
+            "agent": agent.state_dict(), "buffer_file": buf_name or "",
+            "obs_layout": self.obs_layout, "config_toml": to_toml(self.cfg),
+        }
+        _atomic_torch_save(ckpt, self.ckpt_dir / "last.pt")
+        for old in self.ckpt_dir.glob("buffer-*.npz"):
+            if old.name != buf_name:
+                old.unlink(missing_ok=True)
+
+    def _restore(self, agent: DDPG, buffer) -> tuple[int, float, int]:
+        path = self.ckpt_dir / "last.pt"
+        ckpt = load_checkpoint(path)
+        if ckpt["obs_layout"] != self.obs_layout:
+            raise ValueError(f"{path}: trained for observation layout {ckpt['obs_layout']}, "
+                             f"env has {self.obs_layout}")
+        agent.load_state_dict(ckpt["agent"])
+        restored = "agent"
+        if ckpt["buffer_file"]:
+            buffer.load(self.ckpt_dir / ckpt["buffer_file"])
+            restored += f", replay buffer ({len(buffer):,} transitions)"
+        else:
+            restored += "; the replay buffer was not saved (save_buffer = false): it starts empty"
+        print(f"restored {restored} from {path} at step {ckpt['step']}", file=sys.stderr)
+        return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
+
+    def _install_signals(self):
+        def handler(signum, frame):
+            self._stop_signal = signum
+
+        old = {}
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                old[s] = signal.signal(s, handler)
+            except ValueError:  # not the main thread
+                pass
+        return old
+
+    @staticmethod
+    def _restore_signals(old) -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _score(ev: dict) -> float:
+    """Higher is better: success first, then low position error."""
+    return ev.get("success_rate", 0.0) * 10.0 - (1.0 - ev.get("crash_rate", 1.0) * 0) * ev.get("pos_rmse_m", 1e9)
+
+
+def _postfix(row: dict, ev: dict) -> dict:
+    out = {}
+    if row.get("ep_return") is not None:
+        out["ret"] = f"{row['ep_return']:.0f}"
+    if ev:
+        out["eval_ok"] = f"{ev['success_rate']:.0%}"
+        out["rmse"] = f"{ev['pos_rmse_m']:.3f}"
+    return out
+
+
+def _progress(total: int, initial: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
+                disable=not enabled, smoothing=0.05, file=sys.stderr)
+
+
+# --------------------------------------------------------------------------------------- CLI
+def train(config: str | None = None, run: str | None = None, resume: str | None = None,
+          overrides: dict | None = None, rerun: str = "off", rerun_url: str | None = None,
+          progress: bool = True) -> dict:
+    """Train from a config (or resume a run directory). Returns a summary dict."""
+    if resume:
+        run_dir = Path(resume)
+        cfg_path = run_dir / "config.toml"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"--resume {resume}: no config.toml in that run directory")
+        cfg = resolve_config(str(cfg_path), overrides)
+    else:
+        cfg = resolve_config(config, overrides)
+        if run:
+            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, run=run))
+        run_dir = Path(cfg.train.logdir) / cfg.train.run
+        if (run_dir / "checkpoints" / "last.pt").exists():
+            raise ValueError(f"run directory {run_dir} already has a checkpoint: "
+                             f"use --resume {run_dir} or another --run name")
+    trainer = Trainer(cfg, run_dir, resume=bool(resume), rerun=rerun, rerun_url=rerun_url,
+                      progress=progress)
+    summary = trainer.run()
+    ev = summary["last_eval"]
+    print(f"{'stopped' if summary['interrupted'] else 'finished'} at step {summary['step']} in "
+          f"{summary['wall_s']:.0f} s; last eval: success {ev.get('success_rate', 0):.0%}, "
+          f"pos RMSE {ev.get('pos_rmse_m', float('nan')):.3f} m; policy: {run_dir / 'policy.pt'}",
+          file=sys.stderr)
+    return summary
+
+
+def register_cli(sub) -> None:
+    p = sub.add_parser("train", help="train a policy (DDPG/TD3); no flags = quadrotor hover",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", metavar="FILE.toml", help="TOML config ([train], [env], [agent])")
+    p.add_argument("--aircraft", help="aircraft name (env.aircraft)")
+    p.add_argument("--manoeuvre", metavar="SPEC", help="manoeuvre spec or CSV (env.manoeuvre)")
+    p.add_argument("--wind", metavar="SPEC", help="wind spec (env.wind)")
+    p.add_argument("--algo", choices=sorted(PRESETS), help="ddpg or td3 preset (train.algo)")
+    p.add_argument("--steps", type=int, help="env steps to train (train.steps)")
+    p.add_argument("--seed", type=int, help="seed of torch, numpy and the envs (train.seed)")
+    p.add_argument("--envs", type=int, help="parallel environments (train.envs)")
+    p.add_argument("--run", help="run name: output goes to logs/<run>/")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from flightrl.cli import add_rerun_args
+
+    add_rerun_args(p)
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args) -> int:
+    env = {k: v for k, v in (("aircraft", args.aircraft), ("manoeuvre", args.manoeuvre),
+                             ("wind", args.wind)) if v is not None}
+    train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
+                                 ("envs", args.envs)) if v is not None}
+    overrides = {k: v for k, v in (("env", env), ("train", train_o)) if v}
+    summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
+                    rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress)
+    if summary["interrupted"]:
+        return 130 if summary["signal"] == signal.SIGINT else 0
+    return 0
