@@ -823,12 +823,12 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     """Add the `eval` subcommand."""
     p = subparsers.add_parser(
         "eval", help="evaluate a policy or controller over seeded episodes (tables + eval.json)",
-        description="Fly a trained policy or a classical controller over seeded episodes of a "
-                    "manoeuvre, a CSV trajectory or the standard suite, and report tracking "
-                    "metrics (mean, 95%% CI, worst, success). Episode i uses seed SEED+i for "
-                    "its initial offset and its wind; a hover lead-in precedes the reference "
-                    "and is excluded from the metrics. Writes OUT/eval.json, OUT/summary.md and "
-                    "a flight log per episode in OUT/flights/.",
+        description="Fly a trained policy or a classical controller over seeded episodes of a\n"
+                    "manoeuvre, a CSV trajectory or the standard suite, and report tracking\n"
+                    "metrics (mean, 95% CI, worst, success). Episode i uses seed SEED+i for its\n"
+                    "initial offset and its wind; a hover lead-in precedes the reference and is\n"
+                    "excluded from the metrics. Writes OUT/eval.json, OUT/summary.md, a flight\n"
+                    "log per episode in OUT/flights/ and, with --rerun save, OUT/rerun/*.rrd.",
         epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", metavar="CKPT", help="trained policy file (policy.pt)")
