@@ -67,8 +67,8 @@ def _check(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"{key}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ValueError(f"{key}: must be finite, got {value!r}")
+        if math.isnan(value):
+            raise ValueError(f"{key}: must be a number, got nan")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

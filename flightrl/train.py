@@ -65,6 +65,7 @@ class TrainSettings:
     curriculum_start: float = 1.0
     curriculum_steps: int = 0
     logdir: str = "logs"
+    prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
 
     def __post_init__(self) -> None:
         checks = [
@@ -99,14 +100,15 @@ DEFAULT_CONFIG = TrainConfig(
     train=TrainSettings(run="quad-hover", algo="td3", steps=150_000, envs=2, eval_every=10_000,
                         curriculum_start=0.3, curriculum_steps=60_000),
     env=EnvConfig(
-        aircraft="quadrotor", manoeuvre="hover:duration=10",
+        aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5,
         init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
-        reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.02, action=0.02,
-                             smooth=0.2, crash_penalty=20.0),
+        reward=RewardWeights(alive=1.0, pos=1.0, vel=0.1, att=0.5, rate=0.01, action=0.02,
+                             smooth=0.2, crash_penalty=10.0, cost_cap=1.0),
     ),
     agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=1e-3, critic_lr=1e-3,
-                     gamma=0.98, tau=0.005, learning_starts=5_000, sigma_init=0.3,
-                     sigma_final=0.05, sigma_schedule="linear", sigma_steps=100_000),
+                     gamma=0.98, tau=0.005, learning_starts=5_000, loss="huber",
+                     sigma_init=0.2, sigma_final=0.05, sigma_schedule="linear",
+                     sigma_steps=100_000),
 )
 
 
@@ -230,10 +232,17 @@ class Trainer:
         self.obs_layout = [list(x) for x in probe.obs_layout]
         probe.close()
         agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed)
-        buffer = agent.make_buffer(min(t.buffer_size, max(t.steps, t.envs)), n_envs=t.envs)
+        ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
+        capacity = ckpt["buffer_capacity"] if ckpt else min(t.buffer_size, max(t.steps, t.envs))
+        buffer = agent.make_buffer(capacity, n_envs=t.envs)
+        if t.prefill and not self.resume:  # --- prefill (flightrl.replay) ---
+            from flightrl.replay import prefill_buffer
+
+            n_prefill = prefill_buffer(buffer, t.prefill, cfg.env)
+            print(f"prefill: {n_prefill:,} transitions from {t.prefill}", file=sys.stderr)
         step, best, episodes = 0, -math.inf, 0
-        if self.resume:
-            step, best, episodes = self._restore(agent, buffer)
+        if ckpt:
+            step, best, episodes = self._restore(ckpt, agent, buffer)
         self.agent, self.buffer = agent, buffer
         mlog = MetricsLog(self.run_dir / "metrics.jsonl")
         print(buffer.describe(), file=sys.stderr)
@@ -385,6 +394,7 @@ class Trainer:
         ckpt = {
             "format": CHECKPOINT_FORMAT, "step": step, "best": best, "episodes": episodes,
             "agent": agent.state_dict(), "buffer_file": buf_name or "",
+            "buffer_capacity": buffer.capacity,
             "obs_layout": self.obs_layout, "config_toml": to_toml(self.cfg),
         }
         _atomic_torch_save(ckpt, self.ckpt_dir / "last.pt")
@@ -392,9 +402,8 @@ class Trainer:
             if old.name != buf_name:
                 old.unlink(missing_ok=True)
 
-    def _restore(self, agent: DDPG, buffer) -> tuple[int, float, int]:
+    def _restore(self, ckpt: dict, agent: DDPG, buffer) -> tuple[int, float, int]:
         path = self.ckpt_dir / "last.pt"
-        ckpt = load_checkpoint(path)
         if ckpt["obs_layout"] != self.obs_layout:
             raise ValueError(f"{path}: trained for observation layout {ckpt['obs_layout']}, "
                              f"env has {self.obs_layout}")
@@ -492,6 +501,8 @@ def register_cli(sub) -> None:
     p.add_argument("--run", help="run name: output goes to logs/<run>/")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--prefill", metavar="DIR", help="flight logs (directory or glob) to load "
+                   "into the replay buffer first (train.prefill)")
     from flightrl.cli import add_rerun_args
 
     add_rerun_args(p)
@@ -503,6 +514,8 @@ def _cmd_train(args) -> int:
                              ("wind", args.wind)) if v is not None}
     train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                  ("envs", args.envs)) if v is not None}
+    if args.prefill:  # --prefill (flightrl.replay)
+        train_o["prefill"] = args.prefill
     overrides = {k: v for k, v in (("env", env), ("train", train_o)) if v}
     summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
                     rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress)

@@ -93,8 +93,8 @@ class PIDController:
         rotor = self.unmix @ np.array([thrust, *tau])
         speed = np.sqrt(np.clip(rotor, 0.0, p["max_thrust"]) / p["max_thrust"])
         hover = env.hover
-        low, high = np.asarray(env.spec_aircraft.control_low), np.asarray(env.spec_aircraft.control_high)
-        action = np.where(speed >= hover, (speed - hover) / (high - hover), (speed - hover) / (hover - low))
+        up, down = np.asarray(env._span_up), np.asarray(env._span_down)
+        action = np.where(speed >= hover, (speed - hover) / up, (speed - hover) / down)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 

@@ -16,12 +16,13 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
 the observation has 43 elements.
 
 Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
-range (`AircraftSpec.control_low/high`), linear on each side of hover, so the whole range stays
-reachable even when hover is not mid-range. Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
+range (`AircraftSpec.control_low/high`) times `action_scale`, linear on each side of hover, so the
+whole range stays reachable (at action_scale 1) even when hover is not mid-range. Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
 raises `ValueError`; a list or any real dtype is converted to float64.
 
-Reward per step: `alive - sum_i w_i c_i` with the quadratic costs c_i in `info["reward_terms"]`:
-pos |e_p|^2, vel |e_v|^2, att (1 - <q, q_ref>^2), rate |e_w|^2, action |a|^2, smooth |a - a_prev|^2.
+Reward per step: `alive - min(sum_i w_i c_i, cost_cap)` with the quadratic costs c_i in
+`info["reward_terms"]`: pos |e_p|^2, vel |e_v|^2, att (1 - <q, q_ref>^2), rate |e_w|^2,
+action |a|^2, smooth |a - a_prev|^2.
 A crash subtracts `crash_penalty` once. Observation elements are clipped to +-100 (m, m/s,
 rad/s), so a blow-up never feeds huge numbers to a network; a NaN state gives an all-zero one.
 
@@ -61,6 +62,9 @@ class RewardWeights:
     action: float = 0.02
     smooth: float = 0.1
     crash_penalty: float = 10.0
+    # The summed cost is capped at this per step (inf = no cap). With the cap equal to `alive`
+    # every surviving step earns >= 0, so a crash is always the worst outcome.
+    cost_cap: float = math.inf
 
 
 @dataclass
@@ -91,6 +95,7 @@ class EnvConfig:
     lookahead_s: float = 0.5
     origin_agl: float = 2.0  # m, height of the start point above the ground
     max_pos_error: float = 3.0  # m, beyond this the episode is terminated
+    action_scale: float = 1.0  # fraction of each control's range on either side of hover
     reward: RewardWeights = field(default_factory=RewardWeights)
     init: InitRanges = field(default_factory=InitRanges)
 
@@ -110,6 +115,8 @@ class EnvConfig:
             raise ValueError(f"episode_s must be positive, got {self.episode_s}")
         if self.lead_in_s < 0:
             raise ValueError(f"lead_in_s must be >= 0, got {self.lead_in_s}")
+        if not 0.0 < self.action_scale <= 1.0:
+            raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale}")
         if self.max_pos_error <= 0:
             raise ValueError(f"max_pos_error must be positive, got {self.max_pos_error}")
 
@@ -179,8 +186,8 @@ class FlightEnv(gym.Env):
         self._ref = self._tabulate_reference()
         low, high = np.asarray(a.control_low), np.asarray(a.control_high)
         self._hover_list = self.hover.tolist()
-        self._span_up = (high - self.hover).tolist()
-        self._span_down = (self.hover - low).tolist()
+        self._span_up = (cfg.action_scale * (high - self.hover)).tolist()
+        self._span_down = (cfg.action_scale * (self.hover - low)).tolist()
         self._max_err2 = cfg.max_pos_error**2
         self._vecs = np.zeros((2 + cfg.lookahead, 3))
         self._obs = np.zeros(n_obs)
@@ -260,9 +267,9 @@ class FlightEnv(gym.Env):
         self.state = st = self.sim.state()
         obs, terms = self._observe(st, a)
         w = self.config.reward
-        reward = w.alive - (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
-                            + w.rate * terms["rate"] + w.action * terms["action"]
-                            + w.smooth * terms["smooth"])
+        cost = (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
+                + w.rate * terms["rate"] + w.action * terms["action"] + w.smooth * terms["smooth"])
+        reward = w.alive - min(cost, w.cost_cap)
         reason = st.fault
         if not reason and terms["pos"] > self._max_err2:
             reason = "position error beyond bound"

@@ -1,0 +1,163 @@
+"""flightrl train end to end: artefacts, resume, SIGKILL survival, bad checkpoints and configs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from flightrl.agents.ddpg import load_policy
+from flightrl.cli import main
+from flightrl.train import load_checkpoint, resolve_config
+
+FAST = """
+[train]
+steps = {steps}
+envs = 2
+eval_every = 1000
+eval_episodes = 1
+checkpoint_every = 1000
+log_every = 500
+logdir = "{logdir}"
+
+[env]
+manoeuvre = "hover:duration=2"
+
+[agent]
+hidden = [32, 32]
+learning_starts = 500
+batch_size = 64
+"""
+
+
+def _config(tmp_path: Path, steps: int = 2000) -> Path:
+    path = tmp_path / "fast.toml"
+    path.write_text(FAST.format(steps=steps, logdir=tmp_path / "logs"))
+    return path
+
+
+def _rows(run: Path, kind: str) -> list[dict]:
+    return [r for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())
+            if r["kind"] == kind]
+
+
+def test_short_run_writes_every_artefact(tmp_path):
+    cfg = _config(tmp_path)
+    assert main(["train", "--config", str(cfg), "--run", "short", "--no-progress"]) == 0
+    run = tmp_path / "logs" / "short"
+    assert (run / "config.toml").is_file()
+    resolved = resolve_config(str(run / "config.toml"))
+    assert resolved.train.steps == 2000 and resolved.agent.hidden == (32, 32)
+    train_rows, eval_rows = _rows(run, "train"), _rows(run, "eval")
+    assert train_rows[-1]["step"] == 2000
+    for key in ("critic_loss", "q_mean", "td_abs", "sps", "reward_pos"):
+        assert key in train_rows[-1]
+    assert {"success_rate", "pos_rmse_m"} <= set(eval_rows[-1])
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 2000 and ckpt["agent"]["n_updates"] > 0
+    assert (run / "checkpoints" / ckpt["buffer_file"]).is_file()
+    policy = load_policy(run / "policy.pt")
+    action = policy(np.zeros(policy.spec["obs_dim"], np.float32))
+    assert action.shape == (4,) and np.all(np.abs(action) <= 1)
+    assert policy.extra["obs_layout"][0] == ["pos_error", 0, 3]
+
+
+def test_resume_restores_step_rng_and_buffer(tmp_path):
+    cfg = _config(tmp_path, steps=1000)
+    assert main(["train", "--config", str(cfg), "--run", "r", "--no-progress"]) == 0
+    run = tmp_path / "logs" / "r"
+    first = load_checkpoint(run / "checkpoints" / "last.pt")
+    # Continue the same run to 2000 steps.
+    text = (run / "config.toml").read_text().replace("steps = 1000", "steps = 2000")
+    (run / "config.toml").write_text(text)
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    second = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert second["step"] == 2000
+    assert second["agent"]["n_updates"] > first["agent"]["n_updates"]
+    steps = [r["step"] for r in _rows(run, "train")]
+    assert steps == sorted(steps) and steps[0] == 500 and steps[-1] == 2000
+    buf = np.load(run / "checkpoints" / second["buffer_file"])
+    assert buf["obs"].shape[0] * buf["obs"].shape[1] == 1000  # the ring (capacity 1000) is full
+
+
+def test_sigkill_then_resume_loses_at_most_one_interval(tmp_path):
+    cfg = _config(tmp_path, steps=200_000)
+    run = tmp_path / "logs" / "k"
+    cmd = [sys.executable, "-m", "flightrl.cli", "train", "--config", str(cfg), "--run", "k",
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt_path = run / "checkpoints" / "last.pt"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (ckpt_path.exists() and load_checkpoint(ckpt_path)["step"] >= 2000):
+        time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    ckpt = load_checkpoint(ckpt_path)  # never half-written
+    trained = max(r["step"] for r in _rows(run, "train"))
+    assert trained - ckpt["step"] <= 1000 + 500  # one checkpoint interval (+ one log interval)
+    text = (run / "config.toml").read_text().replace("steps = 200000", f"steps = {ckpt['step'] + 1000}")
+    (run / "config.toml").write_text(text)
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert load_checkpoint(ckpt_path)["step"] == ckpt["step"] + 1000
+
+
+def test_sigint_saves_a_checkpoint_and_exits_cleanly(tmp_path):
+    cfg = _config(tmp_path, steps=200_000)
+    run = tmp_path / "logs" / "i"
+    proc = subprocess.Popen([sys.executable, "-m", "flightrl.cli", "train", "--config", str(cfg),
+                             "--run", "i", "--no-progress"], stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run / "metrics.jsonl").exists():
+        time.sleep(0.5)
+    time.sleep(3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode in (0, 130), err
+    assert "Traceback" not in err
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["step"] > 0
+
+
+def test_corrupt_checkpoint_gives_clear_error(tmp_path, capsys):
+    run = tmp_path / "logs" / "c"
+    (run / "checkpoints").mkdir(parents=True)
+    cfg = _config(tmp_path)
+    (run / "config.toml").write_text(cfg.read_text())
+    (run / "checkpoints" / "last.pt").write_bytes(b"\x80\x02garbage" * 10)
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "corrupt" in err[0] and "last.pt" in err[0]
+
+
+def test_policy_file_cannot_run_code(tmp_path):
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'pwned'}",))
+
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "flightrl-policy-v1", "x": Evil()}, path)
+    with pytest.raises(ValueError, match="cannot load policy"):
+        load_policy(path)
+    assert not (tmp_path / "pwned").exists()
+
+
+@pytest.mark.parametrize("body,needle", [
+    ("[train]\nstepz = 3\n", "train.stepz"),
+    ("[train]\nsteps = -5\n", "steps must be > 0"),
+    ("[agent]\ntau = 1.5\n", "tau"),
+    ("[agent]\ngamma = 1.0\n", "gamma"),
+    ("[env]\nsim_hz = 1001\n", "whole multiple"),
+    ("[train]\nsteps = \"many\"\n", "expected an integer"),
+])
+def test_bad_config_exits_2_with_one_line_naming_the_key(tmp_path, capsys, body, needle):
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    assert main(["train", "--config", str(path), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
