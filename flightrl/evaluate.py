@@ -256,6 +256,22 @@ def load_actor(path: str | os.PathLike, env: FlightEnv) -> Policy:
     return policy
 
 
+def policy_env_settings(source: AgentSource) -> dict:
+    """The env interface a trained policy was made for (rates, look-ahead, action scale), read
+    from its file (`extra["env"]`); {} for controllers and callables."""
+    if isinstance(source, (str, os.PathLike)) and not (isinstance(source, str) and "/" not in source
+                                                       and not Path(source).suffix):
+        path = Path(source)
+        if not path.is_file():
+            return {}
+        from flightrl.agents.ddpg import load_policy
+
+        source = load_policy(path)
+    if _is_loaded_policy(source):
+        return dict((getattr(source, "extra", None) or {}).get("env", {}))
+    return {}
+
+
 def _is_loaded_policy(obj: Any) -> bool:
     spec = getattr(obj, "spec", None)
     return isinstance(spec, Mapping) and "obs_dim" in spec and callable(obj)
@@ -461,7 +477,7 @@ def _evaluate_entry(agent: AgentSource, entry: SuiteEntry, episodes: int, seed: 
                     init: dict[str, float], out_dir: Path | None, sink: Any,
                     progress: _Progress | None, agent_info: dict) -> dict:
     t_start = time.perf_counter()
-    overrides = {**env_overrides, "init": init}
+    overrides = {**policy_env_settings(agent), **env_overrides, "init": init}
     spec = entry.spec
     ref = make(spec)
     env = FlightEnv(aircraft=aircraft, reference=ref, wind=entry.wind, lead_in_s=lead_in_s,

@@ -38,8 +38,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from flightrl.agents.ddpg import DDPG, DDPGConfig, PRESETS
-from flightrl.config import from_dict, load_toml, merge, to_toml
+from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
+from flightrl.config import load_toml, merge, to_toml
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 
 
@@ -130,6 +130,13 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
     cfg = dataclasses.replace(cfg, agent=agent)
     cfg.env.validate()
     return cfg
+
+
+def policy_env_settings(env: EnvConfig) -> dict:
+    """The env settings a policy's inputs and outputs depend on; stored in policy files so
+    `flightrl eval --policy` builds the same interface."""
+    keys = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "action_scale", "max_pos_error")
+    return {k: getattr(env, k) for k in keys}
 
 
 # ------------------------------------------------------------------------------------ files
@@ -352,30 +359,26 @@ class Trainer:
         envs.call("set_init_scale", scale)
 
     def _policy_extra(self, step: int, ev: dict | None = None) -> dict:
-        return {"obs_layout": self.obs_layout, "aircraft": self.cfg.env.aircraft,
-                "manoeuvre": self.cfg.env.manoeuvre, "step": step, "algo": self.cfg.train.algo,
-                "agent_hz": self.cfg.env.agent_hz, "sim_hz": self.cfg.env.sim_hz,
-                "lookahead": self.cfg.env.lookahead, "lookahead_s": self.cfg.env.lookahead_s,
+        e = self.cfg.env
+        return {"obs_layout": self.obs_layout, "aircraft": e.aircraft, "manoeuvre": e.manoeuvre,
+                "step": step, "algo": self.cfg.train.algo, "env": policy_env_settings(e),
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
 
     def _evaluate(self, step: int) -> dict:
-        """Deterministic episodes on the training manoeuvre with fixed seeds."""
-        from flightrl.metrics import aggregate, episode_metrics
-        from flightrl.rollout import rollout, track
+        """Deterministic episodes with fixed seeds, by the `flightrl eval` protocol (2 s hover
+        lead-in left out of the metrics), from the training env's full initial offsets."""
+        from flightrl.evaluate import evaluate
 
-        t = self.cfg.train
-        env = FlightEnv(config=self._eval_env_cfg())
+        t, e = self.cfg.train, self.cfg.env
         agent = self.agent
 
-        def policy(o):
-            return agent.act(o, deterministic=True)
+        def policy(obs):
+            return agent.act(obs, deterministic=True)
 
-        rows = []
-        for i in range(t.eval_episodes):
-            log = rollout(env, policy, seed=10_000 + i, controller=f"{t.algo}@{step}")
-            rows.append(episode_metrics(track(log)))
-        env.close()
-        agg = aggregate(rows)
+        rec = evaluate(lambda env: policy, t.eval_manoeuvre or e.manoeuvre, episodes=t.eval_episodes,
+                       seed=10_000, aircraft=e.aircraft, wind=e.wind,
+                       env_overrides=policy_env_settings(e), init=dataclasses.asdict(e.init))
+        agg = rec["aggregate"]
         m = agg["metrics"]
         return {
             "success_rate": agg["success_rate"], "crash_rate": agg["crash_rate"],
