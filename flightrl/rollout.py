@@ -30,7 +30,7 @@ def env_meta(env: FlightEnv) -> dict:
         "agent_rate_hz": cfg.agent_hz,
         "action_names": list(env.spec_aircraft.control_names),
         "vehicle": dict(env.spec_aircraft.geometry),
-        "events": [{"t": float(e.t_start) + cfg.lead_in_s, "kind": e.kind,
+        "events": [{"t": float(e.t_start), "kind": e.kind,  # the wind runs on the episode clock
                     "message": f"{e.kind}: {e.peak_mps:g} m/s from {e.dir_deg:g} deg"}
                    for e in env.wind.events],
         "ic": {"env_config": dataclasses.asdict(cfg)},
