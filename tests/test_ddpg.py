@@ -1,4 +1,4 @@
-"""DDPG / TD3 agent: config, target, Polyak, smoothing, updates, UTD, determinism, checkpoints, export."""
+"""DDPG / TD3: config, target, Polyak, smoothing, updates, UTD, determinism, checkpoints, export."""
 
 from __future__ import annotations
 
@@ -34,8 +34,14 @@ def filled_buffer(agent: DDPG, n: int = 500, seed: int = 0) -> ReplayBuffer:
     rng = np.random.default_rng(seed)
     buf = agent.make_buffer(n)
     for _ in range(n):
-        buf.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), rng.normal(), rng.normal(size=OBS),
-                rng.random() < 0.05, rng.random() < 0.05)
+        buf.add(
+            rng.normal(size=OBS),
+            rng.uniform(-1, 1, ACT),
+            rng.normal(),
+            rng.normal(size=OBS),
+            rng.random() < 0.05,
+            rng.random() < 0.05,
+        )
     return buf
 
 
@@ -64,10 +70,20 @@ def test_presets():
 
 @pytest.mark.parametrize(
     "field, value, match",
-    [("tau", 0.0, "tau"), ("tau", 1.5, "tau"), ("gamma", 1.0, "gamma"), ("gamma", -0.1, "gamma"),
-     ("activation", "gelu", "activation"), ("loss", "l1", "loss"), ("n_critics", 0, "n_critics"),
-     ("gradient_steps", 0.0, "gradient_steps"), ("policy_delay", 0, "policy_delay"),
-     ("sigma_schedule", "cosine", "sigma_schedule"), ("noise", "pink", "noise"), ("hidden", (), "hidden")],
+    [
+        ("tau", 0.0, "tau"),
+        ("tau", 1.5, "tau"),
+        ("gamma", 1.0, "gamma"),
+        ("gamma", -0.1, "gamma"),
+        ("activation", "gelu", "activation"),
+        ("loss", "l1", "loss"),
+        ("n_critics", 0, "n_critics"),
+        ("gradient_steps", 0.0, "gradient_steps"),
+        ("policy_delay", 0, "policy_delay"),
+        ("sigma_schedule", "cosine", "sigma_schedule"),
+        ("noise", "pink", "noise"),
+        ("hidden", (), "hidden"),
+    ],
 )
 def test_config_validation(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -102,7 +118,9 @@ def test_single_critic_and_ensemble_targets():
     values = [4.0, -1.0, 2.0, 7.0]
     ens_all = DDPG(OBS, ACT, preset("td3", n_critics=4, ensemble_target="all"))
     set_constant_q(ens_all.critic_target, values)
-    torch.testing.assert_close(ens_all.target(b.reward, b.next_obs, b.discount), b.reward + 0.99 * -1.0)
+    torch.testing.assert_close(
+        ens_all.target(b.reward, b.next_obs, b.discount), b.reward + 0.99 * -1.0
+    )
 
     ens_pair = DDPG(OBS, ACT, preset("td3", n_critics=4, ensemble_target="pair"))
     set_constant_q(ens_pair.critic_target, values)
@@ -143,7 +161,9 @@ def td_loss(agent: DDPG, b: Batch) -> float:
 
 @pytest.mark.parametrize("loss", ["mse", "huber"])
 def test_updates_reduce_td_loss_on_a_fixed_batch(loss):
-    agent = DDPG(OBS, ACT, preset("td3", hidden=(64, 64), loss=loss, target_noise=0.0, critic_lr=1e-3))
+    agent = DDPG(
+        OBS, ACT, preset("td3", hidden=(64, 64), loss=loss, target_noise=0.0, critic_lr=1e-3)
+    )
     b = random_batch(128)
     before = td_loss(agent, b)
     agent.update(b)  # n_updates = 1: no actor or target step with policy_delay 2
@@ -152,7 +172,9 @@ def test_updates_reduce_td_loss_on_a_fixed_batch(loss):
         m = agent.update(b)
     assert td_loss(agent, b) < 0.3 * before
     assert set(m) == {"critic_loss", "actor_loss", "q_mean", "td_abs"}
-    assert all(isinstance(v, torch.Tensor) and v.dim() == 0 and not v.requires_grad for v in m.values())
+    assert all(
+        isinstance(v, torch.Tensor) and v.dim() == 0 and not v.requires_grad for v in m.values()
+    )
 
 
 def test_polyak_tau_one_copies_exactly_and_general_tau_interpolates():
@@ -176,15 +198,21 @@ def test_policy_delay_updates_actor_and_targets_every_other_step():
     target0 = [p.clone() for p in agent.critic_target.parameters()]
     agent.update(b)
     assert all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), actor0, strict=True))
-    assert all(torch.equal(p, q) for p, q in zip(agent.critic_target.parameters(), target0, strict=True))
+    assert all(
+        torch.equal(p, q) for p, q in zip(agent.critic_target.parameters(), target0, strict=True)
+    )
     agent.update(b)
     assert not all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), actor0, strict=True))
-    assert not all(torch.equal(p, q) for p, q in zip(agent.critic_target.parameters(), target0, strict=True))
+    assert not all(
+        torch.equal(p, q) for p, q in zip(agent.critic_target.parameters(), target0, strict=True)
+    )
 
 
 def test_actor_step_leaves_critic_gradients_untouched():
     b = random_batch()
-    agent = DDPG(OBS, ACT, preset("ddpg"))  # policy_delay 1: an actor step follows every critic step
+    agent = DDPG(
+        OBS, ACT, preset("ddpg")
+    )  # policy_delay 1: an actor step follows every critic step
     twin = DDPG(OBS, ACT, preset("ddpg"))
     agent.update(b)
     y = twin.target(b.reward, b.next_obs, b.discount)
@@ -196,7 +224,9 @@ def test_actor_step_leaves_critic_gradients_untouched():
 
 def test_train_step_follows_the_utd_ratio():
     for utd, want in [(1.0, 30), (0.5, 15), (3.0, 90), (0.25, 7)]:
-        agent = DDPG(OBS, ACT, preset("td3", learning_starts=100, batch_size=32, gradient_steps=utd))
+        agent = DDPG(
+            OBS, ACT, preset("td3", learning_starts=100, batch_size=32, gradient_steps=utd)
+        )
         buf = filled_buffer(agent, 200)
         for step in range(131):
             agent.train_step(buf, step)
@@ -222,7 +252,13 @@ def test_train_step_updates_priorities():
 def test_make_buffer_uses_config():
     agent = DDPG(OBS, ACT, preset("td3", n_step=3, gamma=0.95, prioritized=True, per_alpha=0.7))
     buf = agent.make_buffer(64, n_envs=4)
-    assert (buf.n_step, buf.gamma, buf.prioritized, buf.alpha, buf.n_envs) == (3, 0.95, True, 0.7, 4)
+    assert (buf.n_step, buf.gamma, buf.prioritized, buf.alpha, buf.n_envs) == (
+        3,
+        0.95,
+        True,
+        0.7,
+        4,
+    )
 
 
 # --- acting and noise ----------------------------------------------------------------------------
@@ -244,7 +280,11 @@ def test_sigma_schedules():
     assert sigma_at(500, 0.4, 0.1, 1000, "linear") == pytest.approx(0.25)
     assert sigma_at(500, 0.4, 0.1, 1000, "exponential") == pytest.approx(0.2)
     assert sigma_at(5000, 0.4, 0.1, 1000, "linear") == pytest.approx(0.1)
-    agent = DDPG(OBS, ACT, preset("td3", sigma_init=0.3, sigma_final=0.05, sigma_schedule="linear", sigma_steps=100))
+    agent = DDPG(
+        OBS,
+        ACT,
+        preset("td3", sigma_init=0.3, sigma_final=0.05, sigma_schedule="linear", sigma_steps=100),
+    )
     assert agent.sigma(0) == pytest.approx(0.3) and agent.sigma(100) == pytest.approx(0.05)
 
 
@@ -272,7 +312,11 @@ def short_run(seed: int, steps: int = 120, agent: DDPG | None = None, start: int
     obs = env_rng.normal(size=(2, OBS))
     for step in range(start, start + steps, 2):
         a = agent.explore(obs, step)
-        nxt = 0.9 * obs + 0.1 * np.pad(a, ((0, 0), (0, OBS - ACT))) + 0.01 * env_rng.normal(size=(2, OBS))
+        nxt = (
+            0.9 * obs
+            + 0.1 * np.pad(a, ((0, 0), (0, OBS - ACT)))
+            + 0.01 * env_rng.normal(size=(2, OBS))
+        )
         buf.add(obs, a, -np.square(nxt).sum(1), nxt, np.zeros(2), np.zeros(2))
         obs = nxt
         agent.train_step(buf, step + 2)
@@ -377,7 +421,9 @@ def train_pendulum(cfg: DDPGConfig, steps: int, seed: int = 0) -> DDPG:
 
 def test_td3_learns_pendulum():
     """~10 s: 6000 steps of TD3 64x64 take Pendulum from about -1200 (random) to about -250."""
-    cfg = preset("td3", hidden=(64, 64), learning_starts=1000, batch_size=128, actor_lr=1e-3, critic_lr=1e-3)
+    cfg = preset(
+        "td3", hidden=(64, 64), learning_starts=1000, batch_size=128, actor_lr=1e-3, critic_lr=1e-3
+    )
     rng = np.random.default_rng(0)
     random_return = evaluate(lambda obs: rng.uniform(-1, 1, 1))
     agent = train_pendulum(cfg, steps=6000)
@@ -389,12 +435,25 @@ def test_td3_learns_pendulum():
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "overrides",
-    [dict(), dict(n_step=3), dict(prioritized=True, per_beta_steps=5000), dict(n_critics=5),
-     dict(noise="ou", sigma_init=0.3, sigma_final=0.05, sigma_schedule="exponential", sigma_steps=6000),
-     dict(loss="huber", critic_layer_norm=True)],
+    [
+        dict(),
+        dict(n_step=3),
+        dict(prioritized=True, per_alpha=0.4, per_beta_steps=5000),
+        dict(n_critics=5),
+        dict(
+            noise="ou",
+            sigma_init=0.3,
+            sigma_final=0.05,
+            sigma_schedule="exponential",
+            sigma_steps=6000,
+        ),
+        dict(loss="huber", critic_layer_norm=True),
+    ],
 )
 def test_variants_learn_pendulum(overrides):
-    base = dict(hidden=(64, 64), learning_starts=1000, batch_size=128, actor_lr=1e-3, critic_lr=1e-3)
+    base = dict(
+        hidden=(64, 64), learning_starts=1000, batch_size=128, actor_lr=1e-3, critic_lr=1e-3
+    )
     for name in ("td3", "ddpg"):
         agent = train_pendulum(preset(name, **{**base, **overrides}), steps=8000)
         trained = evaluate(lambda obs, agent=agent: agent.act(obs, deterministic=True))

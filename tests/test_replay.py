@@ -1,4 +1,4 @@
-"""Replay buffer: ring, terminated vs truncated, n-step returns, sum tree, PER weights, save/load."""
+"""Replay buffer: ring, terminated vs truncated, n-step, sum tree, PER weights, save/load."""
 
 from __future__ import annotations
 
@@ -93,7 +93,9 @@ def test_sample_from_empty_buffer_raises():
 
 def test_nbytes_and_describe():
     buf = ReplayBuffer(obs_dim=60, act_dim=4, capacity=1000)
-    per = (2 * 60 + 4 + 2) * 4 + 2  # float32 obs, next_obs, action, reward, terminated; bool done, valid
+    per = (
+        2 * 60 + 4 + 2
+    ) * 4 + 2  # float32 obs, next_obs, action, reward, terminated; bool done, valid
     assert buf.nbytes == 1000 * per
     line = buf.describe()
     assert "1,000 transitions" in line and "MiB" in line and "\n" not in line
@@ -144,7 +146,9 @@ def test_nstep_does_not_cross_the_write_head_after_wrap():
     buf = ReplayBuffer(obs_dim=1, act_dim=1, capacity=4, n_step=3, gamma=0.5)
     fill(buf, [1, 2, 4, 8, 16, 32])  # rows now hold t4 t5 t2 t3, pos = 2
     b = buf.gather(np.array([0, 1, 2, 3]))
-    np.testing.assert_allclose(b.reward.numpy(), [16 + 0.5 * 32, 32, 4 + 0.5 * 8 + 0.25 * 16, 8 + 0.5 * 16 + 0.25 * 32])
+    np.testing.assert_allclose(
+        b.reward.numpy(), [16 + 0.5 * 32, 32, 4 + 0.5 * 8 + 0.25 * 16, 8 + 0.5 * 16 + 0.25 * 32]
+    )
     np.testing.assert_allclose(b.discount.numpy(), [0.25, 0.5, 0.125, 0.125])
     np.testing.assert_allclose(b.next_obs[:, 0].numpy(), [32.5, 32.5, 16.5, 32.5])
 
@@ -159,12 +163,21 @@ def test_nstep_does_not_cross_the_write_head_after_wrap():
 )
 def test_nstep_matches_naive_reference(n_envs, rows, n_step, steps, seed):
     rng = np.random.default_rng(seed)
-    buf = ReplayBuffer(obs_dim=1, act_dim=1, capacity=rows * n_envs, n_envs=n_envs, n_step=n_step, gamma=0.9)
+    buf = ReplayBuffer(
+        obs_dim=1, act_dim=1, capacity=rows * n_envs, n_envs=n_envs, n_step=n_step, gamma=0.9
+    )
     R = rng.normal(size=(steps, n_envs)).astype(np.float32)
     term = rng.random((steps, n_envs)) < 0.15
     trunc = ~term & (rng.random((steps, n_envs)) < 0.15)
     for t in range(steps):
-        buf.add(np.full((n_envs, 1), t), np.zeros((n_envs, 1)), R[t], np.full((n_envs, 1), t + 0.5), term[t], trunc[t])
+        buf.add(
+            np.full((n_envs, 1), t),
+            np.zeros((n_envs, 1)),
+            R[t],
+            np.full((n_envs, 1), t + 0.5),
+            term[t],
+            trunc[t],
+        )
     kept = list(range(max(0, steps - rows), steps))  # the times still in the ring
     for e in range(n_envs):
         flat = [(t % rows) * n_envs + e for t in kept]
@@ -189,7 +202,9 @@ def test_sum_tree_invariants_after_random_updates():
     leaves = tree.leaves
     assert tree.total == pytest.approx(leaves.sum(), rel=1e-12)
     internal = np.arange(1, tree.size)
-    np.testing.assert_allclose(tree.sum[internal], tree.sum[2 * internal] + tree.sum[2 * internal + 1])
+    np.testing.assert_allclose(
+        tree.sum[internal], tree.sum[2 * internal] + tree.sum[2 * internal + 1]
+    )
     assert tree.min_leaf == leaves[leaves > 0].min()
     # set_all rebuilds the same tree
     other = SumTree(37)
@@ -214,7 +229,9 @@ def test_sum_tree_sampling_is_proportional_and_skips_zeros():
 
 
 def test_prioritised_sampling_frequency_and_importance_weights():
-    buf = ReplayBuffer(obs_dim=1, act_dim=1, capacity=8, prioritized=True, alpha=0.5, beta0=0.4, beta_steps=10)
+    buf = ReplayBuffer(
+        obs_dim=1, act_dim=1, capacity=8, prioritized=True, alpha=0.5, beta0=0.4, beta_steps=10
+    )
     fill(buf, range(6))
     td = np.array([0.0, 1.0, 3.0, 8.0, 15.0, 24.0])
     buf.update_priorities(np.arange(6), td)
@@ -260,8 +277,14 @@ def test_save_load_round_trip(tmp_path, prioritized):
     buf = ReplayBuffer(**kw)
     rng = np.random.default_rng(0)
     for _ in range(9):  # wraps: 9 rows into 6
-        buf.add(rng.normal(size=(2, 3)), rng.uniform(-1, 1, (2, 2)), rng.normal(size=2),
-                rng.normal(size=(2, 3)), rng.random(2) < 0.2, rng.random(2) < 0.2)
+        buf.add(
+            rng.normal(size=(2, 3)),
+            rng.uniform(-1, 1, (2, 2)),
+            rng.normal(size=2),
+            rng.normal(size=(2, 3)),
+            rng.random(2) < 0.2,
+            rng.random(2) < 0.2,
+        )
     if prioritized:
         buf.update_priorities(np.arange(12), rng.random(12))
     path = tmp_path / "replay.npz"

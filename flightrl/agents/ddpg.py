@@ -38,14 +38,19 @@ from torch import nn
 from flightrl.agents.noise import GaussianNoise, OUNoise, sigma_at
 from flightrl.agents.replay import Batch, ReplayBuffer
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "elu": nn.ELU,
+    "silu": nn.SiLU,
+}
 POLICY_FORMAT = "flightrl-policy-v1"
 
 
 # --- configuration -----------------------------------------------------------------------------
 @dataclass
 class DDPGConfig:
-    """All hyperparameters. Defaults are TD3's (Fujimoto et al. 2018). Steps count env transitions."""
+    """All hyperparameters; defaults are TD3's (Fujimoto et al. 2018). Steps = env transitions."""
 
     # networks
     hidden: tuple[int, ...] = (256, 256)
@@ -90,7 +95,10 @@ class DDPGConfig:
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
         checks = [
-            (len(self.hidden) >= 1 and all(h > 0 for h in self.hidden), "hidden must be >= 1 positive sizes"),
+            (
+                len(self.hidden) >= 1 and all(h > 0 for h in self.hidden),
+                "hidden must be >= 1 positive sizes",
+            ),
             (self.activation in ACTIVATIONS, f"activation must be one of {sorted(ACTIVATIONS)}"),
             (self.n_critics >= 1, "n_critics must be >= 1"),
             (self.ensemble_target in ("pair", "all"), "ensemble_target must be 'pair' or 'all'"),
@@ -100,22 +108,34 @@ class DDPGConfig:
             (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
             (self.loss in ("mse", "huber"), "loss must be 'mse' or 'huber'"),
             (self.huber_delta > 0, "huber_delta must be > 0"),
-            (self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or None"),
+            (
+                self.max_grad_norm is None or self.max_grad_norm > 0,
+                "max_grad_norm must be > 0 or None",
+            ),
             (self.policy_delay >= 1, "policy_delay must be >= 1"),
-            (self.target_noise >= 0 and self.target_noise_clip >= 0, "target_noise(_clip) must be >= 0"),
+            (
+                self.target_noise >= 0 and self.target_noise_clip >= 0,
+                "target_noise(_clip) must be >= 0",
+            ),
             (self.gradient_steps > 0, "gradient_steps must be > 0"),
             (self.learning_starts >= 0, "learning_starts must be >= 0"),
             (self.noise in ("gaussian", "ou"), "noise must be 'gaussian' or 'ou'"),
             (self.sigma_init >= 0 and self.sigma_final >= 0, "sigma_init/sigma_final must be >= 0"),
-            (self.sigma_schedule in ("constant", "linear", "exponential"),
-             "sigma_schedule must be constant | linear | exponential"),
-            (self.sigma_schedule != "exponential" or min(self.sigma_init, self.sigma_final) > 0,
-             "an exponential sigma schedule needs sigma_init > 0 and sigma_final > 0"),
+            (
+                self.sigma_schedule in ("constant", "linear", "exponential"),
+                "sigma_schedule must be constant | linear | exponential",
+            ),
+            (
+                self.sigma_schedule != "exponential" or min(self.sigma_init, self.sigma_final) > 0,
+                "an exponential sigma schedule needs sigma_init > 0 and sigma_final > 0",
+            ),
             (self.sigma_steps >= 1, "sigma_steps must be >= 1"),
             (self.ou_theta > 0 and self.ou_dt > 0, "ou_theta and ou_dt must be > 0"),
             (self.n_step >= 1, "n_step must be >= 1"),
-            (self.per_alpha >= 0 and 0 <= self.per_beta0 <= 1 and self.per_eps > 0,
-             "need per_alpha >= 0, per_beta0 in [0, 1], per_eps > 0"),
+            (
+                self.per_alpha >= 0 and 0 <= self.per_beta0 <= 1 and self.per_eps > 0,
+                "need per_alpha >= 0, per_beta0 in [0, 1], per_eps > 0",
+            ),
             (self.per_beta_steps >= 1, "per_beta_steps must be >= 1"),
         ]
         for ok, msg in checks:
@@ -137,7 +157,9 @@ def preset(name: str, **overrides) -> DDPGConfig:
 
 
 # --- networks ----------------------------------------------------------------------------------
-def make_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str) -> nn.Sequential:
+def make_actor(
+    obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str
+) -> nn.Sequential:
     """Deterministic MLP policy obs -> action in [-1, 1] (tanh output)."""
     layers: list[nn.Module] = []
     sizes = (obs_dim, *hidden)
@@ -155,7 +177,9 @@ class EnsembleLinear(nn.Module):
     def __init__(self, n: int, in_features: int, out_features: int) -> None:
         super().__init__()
         bound = 1.0 / math.sqrt(in_features)
-        self.weight = nn.Parameter(torch.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.weight = nn.Parameter(
+            torch.empty(n, in_features, out_features).uniform_(-bound, bound)
+        )
         self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
@@ -197,11 +221,17 @@ class Critics(nn.Module):
         layers.append(EnsembleLinear(n, sizes[-1], 1))
         self.net = nn.Sequential(*layers)
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor, members: slice | None = None) -> torch.Tensor:
-        """Q values (N, B) of critics ``members`` (default all), e.g. ``slice(0, 1)`` for Q_1 only."""
+    def forward(
+        self, obs: torch.Tensor, action: torch.Tensor, members: slice | None = None
+    ) -> torch.Tensor:
+        """Q values (N, B) of critics ``members`` (default all; ``slice(0, 1)`` = Q_1 only)."""
         x = torch.cat([obs, action], dim=-1)
         for layer in self.net:
-            x = layer(x, members) if isinstance(layer, (EnsembleLinear, EnsembleLayerNorm)) else layer(x)
+            x = (
+                layer(x, members)
+                if isinstance(layer, (EnsembleLinear, EnsembleLayerNorm))
+                else layer(x)
+            )
         return x.squeeze(-1)
 
 
@@ -262,7 +292,9 @@ class DDPG:
         self.env_step = 0  # latest global env step seen by explore() / train_step()
         self._sched_updates = 0  # updates train_step() has run (its UTD accumulator)
         self._actor_loss = torch.zeros((), device=self.device)
-        self.last_td_abs: torch.Tensor | None = None  # (B,) |td| of the last update, mean over critics
+        self.last_td_abs: torch.Tensor | None = (
+            None  # (B,) |td| of the last update, mean over critics
+        )
 
     # --- acting --------------------------------------------------------------------------------
     def sigma(self, step: int | None = None) -> float:
@@ -271,8 +303,10 @@ class DDPG:
         step = self.env_step if step is None else step
         return sigma_at(step, c.sigma_init, c.sigma_final, c.sigma_steps, c.sigma_schedule)
 
-    def act(self, obs: np.ndarray, deterministic: bool = False, step: int | None = None) -> np.ndarray:
-        """Actions in [-1, 1], float32, shape (n, act_dim) for obs (n, obs_dim) ((act_dim,) for (obs_dim,)).
+    def act(
+        self, obs: np.ndarray, deterministic: bool = False, step: int | None = None
+    ) -> np.ndarray:
+        """Actions in [-1, 1], float32: (n, act_dim) for obs (n, obs_dim), (act_dim,) for (obs_dim,)
 
         ``deterministic=True``: the actor alone (evaluation). Otherwise, at env ``step`` (default:
         the latest step seen): uniform random before ``learning_starts``, then actor + noise with
@@ -283,7 +317,9 @@ class DDPG:
         obs = obs.reshape(-1, self.obs_dim)
         step = self.env_step if step is None else step
         if not deterministic and step < self.cfg.learning_starts:
-            action = self.explore_rng.uniform(-1.0, 1.0, (len(obs), self.act_dim)).astype(np.float32)
+            action = self.explore_rng.uniform(-1.0, 1.0, (len(obs), self.act_dim)).astype(
+                np.float32
+            )
         else:
             with torch.inference_mode():
                 action = self.actor(torch.from_numpy(obs).to(self.device)).cpu().numpy()
@@ -306,9 +342,18 @@ class DDPG:
         """A replay buffer with this config's gamma, n_step and prioritisation, on this device."""
         c = self.cfg
         return ReplayBuffer(
-            self.obs_dim, self.act_dim, capacity, n_envs=n_envs, n_step=c.n_step, gamma=c.gamma,
-            prioritized=c.prioritized, alpha=c.per_alpha, beta0=c.per_beta0,
-            beta_steps=c.per_beta_steps, eps=c.per_eps, device=self.device,
+            self.obs_dim,
+            self.act_dim,
+            capacity,
+            n_envs=n_envs,
+            n_step=c.n_step,
+            gamma=c.gamma,
+            prioritized=c.prioritized,
+            alpha=c.per_alpha,
+            beta0=c.per_beta0,
+            beta_steps=c.per_beta_steps,
+            eps=c.per_eps,
+            device=self.device,
         )
 
     @torch.no_grad()
@@ -322,8 +367,10 @@ class DDPG:
         return action
 
     @torch.no_grad()
-    def target(self, reward: torch.Tensor, next_obs: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
-        """TD target y = reward + discount * min_i Q'_i(s', a'), with discount = gamma^k (1 - terminated)."""
+    def target(
+        self, reward: torch.Tensor, next_obs: torch.Tensor, discount: torch.Tensor
+    ) -> torch.Tensor:
+        """TD target y = r + discount * min_i Q'_i(s', a'), discount = gamma^k (1 - terminated)."""
         q = self.critic_target(next_obs, self.target_action(next_obs))  # (N, B)
         if self.cfg.n_critics > 2 and self.cfg.ensemble_target == "pair":
             q = q[torch.randperm(self.cfg.n_critics, generator=self.gen, device=self.device)[:2]]
@@ -342,7 +389,9 @@ class DDPG:
         if cfg.loss == "mse":
             per_sample = td.square().sum(0)  # each critic has its own loss; sum them
         else:
-            per_sample = F.huber_loss(q, y.expand_as(q), reduction="none", delta=cfg.huber_delta).sum(0)
+            per_sample = F.huber_loss(
+                q, y.expand_as(q), reduction="none", delta=cfg.huber_delta
+            ).sum(0)
         if batch.weights is None:
             critic_loss = per_sample.mean()
         else:
@@ -390,7 +439,9 @@ class DDPG:
         Returns the last update's metrics, or None if none ran.
         """
         self.env_step = env_steps
-        owed = math.floor(self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9)
+        owed = math.floor(
+            self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9
+        )
         if len(buffer) < self.cfg.batch_size:  # too little data: skip (no burst later)
             self._sched_updates = owed
             return None
@@ -430,15 +481,19 @@ class DDPG:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore :meth:`state_dict`. Network shapes must match; learning rates stay this config's."""
+        """Restore :meth:`state_dict`. Network shapes must match; learning rates stay this cfg's."""
         saved = state["config"]
         for key in ("hidden", "activation", "n_critics", "critic_layer_norm", "noise"):
             mine = getattr(self.cfg, key)
             if (tuple(saved[key]) if key == "hidden" else saved[key]) != mine:
-                raise ValueError(f"checkpoint has {key}={saved[key]!r}, this agent {getattr(self.cfg, key)!r}")
+                raise ValueError(
+                    f"checkpoint has {key}={saved[key]!r}, this agent {getattr(self.cfg, key)!r}"
+                )
         if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
-            raise ValueError(f"checkpoint has obs/act dims {(state['obs_dim'], state['act_dim'])}, "
-                             f"this agent {(self.obs_dim, self.act_dim)}")
+            raise ValueError(
+                f"checkpoint has obs/act dims {(state['obs_dim'], state['act_dim'])}, "
+                f"this agent {(self.obs_dim, self.act_dim)}"
+            )
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
         for opt, lr in ((self.actor_opt, self.cfg.actor_lr), (self.critic_opt, self.cfg.critic_lr)):
@@ -455,8 +510,12 @@ class DDPG:
     # --- policy export -------------------------------------------------------------------------
     def actor_spec(self) -> dict:
         """What is needed to rebuild the actor: obs_dim, act_dim, hidden, activation."""
-        return {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
-                "hidden": list(self.cfg.hidden), "activation": self.cfg.activation}
+        return {
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.cfg.hidden),
+            "activation": self.cfg.activation,
+        }
 
     def save_policy(self, path: str | os.PathLike, extra: dict | None = None) -> None:
         """Write a small ``policy.pt`` (actor weights + spec + ``extra``) atomically.
@@ -477,7 +536,9 @@ class DDPG:
 
 
 @torch.no_grad()
-def polyak_(target: nn.Module | list[torch.Tensor], source: nn.Module | list[torch.Tensor], tau: float) -> None:
+def polyak_(
+    target: nn.Module | list[torch.Tensor], source: nn.Module | list[torch.Tensor], tau: float
+) -> None:
     """In place: phi' <- (1 - tau) phi' + tau phi, one foreach kernel for all parameters."""
     if isinstance(target, nn.Module):
         target, source = list(target.parameters()), list(source.parameters())
@@ -487,7 +548,9 @@ def polyak_(target: nn.Module | list[torch.Tensor], source: nn.Module | list[tor
 class Policy:
     """A loaded actor: ``policy(obs) -> action`` on numpy arrays, deterministic, in [-1, 1]."""
 
-    def __init__(self, module: nn.Module, spec: dict, extra: dict | None = None, device: str = "cpu") -> None:
+    def __init__(
+        self, module: nn.Module, spec: dict, extra: dict | None = None, device: str = "cpu"
+    ) -> None:
         self.module, self.spec, self.extra = module.eval(), spec, extra or {}
         self.device = torch.device(device)
 

@@ -50,7 +50,7 @@ class OUNoise:
 
     Its stationary std is sigma sqrt(dt / (1 - (1 - theta dt)^2)) ~ sigma / sqrt(2 theta); the
     defaults (theta 0.15, dt 1) give about 1.9 sigma. The state has one row per env, sized on the
-    first call (a later call with another ``n`` restarts it at 0). Call :meth:`reset` on episode ends.
+    first call (a later call with another ``n`` restarts it at 0). Call :meth:`reset` on done.
     """
 
     def __init__(self, act_dim: int, theta: float = 0.15, dt: float = 1.0) -> None:

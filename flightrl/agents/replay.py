@@ -1,8 +1,8 @@
-"""Replay buffer for off-policy agents: preallocated float32 ring, n-step returns, prioritised replay.
+"""Replay buffer for off-policy agents: preallocated float32 ring, n-step returns, prioritised.
 
-Layout: every array has shape ``(rows, n_envs, ...)`` with ``rows = capacity // n_envs``. One call to
-:meth:`ReplayBuffer.add` writes one row, i.e. one transition per env, so transition ``(t, e)`` is
-followed in time by ``(t + 1, e)``. The flat index used by :meth:`sample` and
+Layout: every array has shape ``(rows, n_envs, ...)`` with ``rows = capacity // n_envs``. One
+call to :meth:`ReplayBuffer.add` writes one row, i.e. one transition per env, so transition
+``(t, e)`` is followed in time by ``(t + 1, e)``. The flat index used by :meth:`sample` and
 :meth:`update_priorities` is ``t * n_envs + e``.
 
 Stored per transition: ``obs``, ``action``, ``reward``, ``next_obs`` (the *real* next observation,
@@ -88,7 +88,9 @@ class SumTree:
         lo = self.size
         while lo > 1:
             lo //= 2
-            self.sum[lo : 2 * lo] = self.sum[2 * lo : 4 * lo : 2] + self.sum[2 * lo + 1 : 4 * lo : 2]
+            self.sum[lo : 2 * lo] = (
+                self.sum[2 * lo : 4 * lo : 2] + self.sum[2 * lo + 1 : 4 * lo : 2]
+            )
             self.min[lo : 2 * lo] = np.minimum(
                 self.min[2 * lo : 4 * lo : 2], self.min[2 * lo + 1 : 4 * lo : 2]
             )
@@ -186,8 +188,15 @@ class ReplayBuffer:
     @property
     def nbytes(self) -> int:
         """Memory held by the arrays (and trees), in bytes."""
-        arrays = (self.obs, self.action, self.reward, self.next_obs, self.terminated, self.done,
-                  self.valid)
+        arrays = (
+            self.obs,
+            self.action,
+            self.reward,
+            self.next_obs,
+            self.terminated,
+            self.done,
+            self.valid,
+        )
         n = sum(a.nbytes for a in arrays)
         if self.tree is not None:
             n += self.tree.sum.nbytes + self.tree.min.nbytes
@@ -195,7 +204,11 @@ class ReplayBuffer:
 
     def describe(self) -> str:
         """One line: capacity, layout and memory use."""
-        kind = f"prioritised (alpha {self.alpha}, beta {self.beta0}->1)" if self.prioritized else "uniform"
+        kind = (
+            f"prioritised (alpha {self.alpha}, beta {self.beta0}->1)"
+            if self.prioritized
+            else "uniform"
+        )
         return (
             f"replay: {self.capacity:,} transitions ({self.rows:,} x {self.n_envs} envs), "
             f"obs {self.obs_dim}, act {self.act_dim}, n_step {self.n_step}, {kind}: "
@@ -258,7 +271,9 @@ class ReplayBuffer:
                 bad = ~self.valid.reshape(-1)[idx]
         else:
             total = self.tree.total
-            u = (np.arange(batch_size) + rng.random(batch_size)) * (total / batch_size)  # stratified
+            u = (np.arange(batch_size) + rng.random(batch_size)) * (
+                total / batch_size
+            )  # stratified
             idx = self.tree.find(np.minimum(u, np.nextafter(total, 0.0)))
             p = self.tree.sum[idx + self.tree.size]
             # w_i = (N P_i)^-beta / max_j (N P_j)^-beta = (p_i / p_min)^-beta
@@ -268,7 +283,7 @@ class ReplayBuffer:
         return self.gather(idx)._replace(weights=weights)
 
     def gather(self, indices: np.ndarray) -> Batch:
-        """The batch for given flat indices (``t * n_envs + e``), with n-step returns; no weights."""
+        """The batch at flat indices (``t * n_envs + e``), with n-step returns; no weights."""
         idx = np.asarray(indices, dtype=np.int64)
         rows, envs = np.divmod(idx, self.n_envs)
         reward, next_obs, discount = self._returns(rows, envs)
@@ -327,13 +342,27 @@ class ReplayBuffer:
         n = self.rows if self.full else self.pos
         arrays = {
             "format": np.array(_FORMAT),
-            "meta": np.array([self.obs_dim, self.act_dim, self.n_envs, self.rows, self.pos,
-                              int(self.full), self.n_sampled], dtype=np.int64),
+            "meta": np.array(
+                [
+                    self.obs_dim,
+                    self.act_dim,
+                    self.n_envs,
+                    self.rows,
+                    self.pos,
+                    int(self.full),
+                    self.n_sampled,
+                ],
+                dtype=np.int64,
+            ),
             "max_priority": np.array(self.max_priority),
             "alpha": np.array(self.alpha),
-            "obs": self.obs[:n], "action": self.action[:n], "reward": self.reward[:n],
-            "next_obs": self.next_obs[:n], "terminated": self.terminated[:n],
-            "done": self.done[:n], "valid": self.valid[:n],
+            "obs": self.obs[:n],
+            "action": self.action[:n],
+            "reward": self.reward[:n],
+            "next_obs": self.next_obs[:n],
+            "terminated": self.terminated[:n],
+            "done": self.done[:n],
+            "valid": self.valid[:n],
         }
         if self.tree is not None:
             arrays["priorities"] = self.tree.leaves[: n * self.n_envs].copy()
