@@ -9,7 +9,8 @@ entities and layout as a live recording. ``save`` (the default) writes ``<out>/r
 ``serve`` hosts a gRPC server, prints its URL and keeps serving until Ctrl-C; with ``--speed X``
 the flight is streamed in chunks paced at X times real time, without it is sent at once.
 ``connect`` streams to a running viewer. A directory replays every ``*.npz`` in it (or in its
-``flights/``), sorted by name, one recording per flight, and prints a summary table.
+``flights/``), sorted by name, one recording per flight, and prints a summary table. A ``.rrd``
+file is not replayed but described (recording id, blueprint, rows per entity).
 
 Re-simulation (``--resimulate``): the env is rebuilt from the log (``ic.env_config``, the
 manoeuvre spec), reset with the log's seed (so the wind draws the same) and its exact initial
@@ -238,10 +239,10 @@ def serve_until_interrupt(sink: Any, wait: bool = True, poll_s: float = 0.2) -> 
     `wait=False` returns at once (tests)."""
     if getattr(sink, "mode", "off") != "serve" or not wait:
         return
-    sink.flush()
     where = sink.web_url or sink.url
-    print(f"serving the recordings at {where}; press Ctrl-C to stop", flush=True)
     try:
+        sink.flush()
+        print(f"serving the recordings at {where}; press Ctrl-C to stop", flush=True)
         while True:
             time.sleep(poll_s)
     except KeyboardInterrupt:
@@ -405,7 +406,8 @@ def prefill_buffer(buffer: Any, flights_dir_or_files: str | os.PathLike | Iterab
 def register_cli(sub: Any) -> None:
     p = sub.add_parser("replay", help="view a logged flight in Rerun, optionally re-simulate it",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("path", metavar="FLIGHT.npz|DIR", help="a flight log or a directory of them")
+    p.add_argument("path", metavar="FLIGHT.npz|DIR",
+                   help="a flight log or a directory of them (a .rrd file: print its contents)")
     from flightrl.cli import add_rerun_args
 
     add_rerun_args(p, default="save")
@@ -419,7 +421,29 @@ def register_cli(sub: Any) -> None:
     p.set_defaults(func=_cmd_replay)
 
 
+def describe_rrd(path: str | os.PathLike) -> str:
+    """Text summary of a .rrd recording: ids, blueprint views, rows per entity. ValueError
+    naming the file if it is not a readable .rrd."""
+    from flightrl.viz.rerun import read_rrd_info, read_rrd_summary
+
+    info = read_rrd_info(path)
+    rows = read_rrd_summary(path)
+    lines = [f"{path}: recording {', '.join(info['recording_ids']) or '?'} "
+             f"(application {', '.join(info['application_ids']) or '?'}), "
+             f"blueprint {'yes' if info['has_blueprint'] else 'no'}, {len(info['views'])} views"]
+    width = max((len(e) for e in rows), default=0)
+    lines += [f"  {e:{width}s}  {n:>7d} rows" if n else f"  {e:{width}s}   static" for e, n in
+              rows.items()]
+    return "\n".join(lines)
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
+    if str(args.path).endswith(".rrd"):  # a recording, not a flight log: describe it
+        if args.rerun in ("serve", "connect") or args.resimulate:
+            raise ValueError(f"{args.path}: a .rrd recording can only be described here; open "
+                             f"it with `rerun {args.path}`, or replay its flight log (.npz)")
+        print(describe_rrd(args.path))
+        return 0
     rows = replay(args.path, rerun=args.rerun, out=args.out, resimulate=args.resimulate,
                   speed=args.speed, rerun_url=args.rerun_url, port=args.port, web=args.web)
     bad = [r for r in rows if "resim" in r and not r["resim"]["ok"]]
@@ -434,6 +458,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["TOLERANCE", "env_config_from_log", "flight_files", "flight_transitions", "head",
+__all__ = ["TOLERANCE", "describe_rrd", "env_config_from_log", "flight_files", "flight_transitions", "head",
            "initial_state_from_log", "prefill_buffer", "replay", "resimulate",
            "serve_until_interrupt", "stream", "summary_table"]

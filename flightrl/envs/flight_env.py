@@ -194,6 +194,8 @@ class FlightEnv(gym.Env):
         self._init_scale = 1.0
         self.state = None
         self.step_index = 0
+        # --- render_mode="rerun": episode recording, see _RerunRender at the end of this file ---
+        self._rerun = _RerunRender(self, self.render_kwargs) if render_mode == "rerun" else None
 
     # ---------------------------------------------------------------------------- layout
     def _layout(self) -> list[tuple[str, int, int]]:
@@ -352,7 +354,124 @@ class FlightEnv(gym.Env):
     def render(self):
         """With render_mode="rerun" the episode streams to Rerun as it is flown (see
         `flightrl.viz.rerun`); nothing is returned. With render_mode=None this does nothing."""
+        if self._rerun is not None:  # --- render_mode="rerun" ---
+            self._rerun.render()
         return None
 
     def close(self) -> None:
+        if getattr(self, "_rerun", None) is not None:  # --- render_mode="rerun" ---
+            self._rerun.close()
         self.sim = None
+
+
+# ------------------------------------------------------------------------------------------------
+# render_mode="rerun" (added for flightrl.replay / flightrl.viz.rerun; FlightEnv itself only holds
+# `self._rerun` and calls render()/close() on it).
+
+
+class _RerunRender:
+    """Records a FlightEnv's episodes and sends them to Rerun (`render_mode="rerun"`).
+
+    The env's ``step`` / ``reset`` are wrapped on the instance, so envs without rendering pay
+    nothing. Each step goes into an `EpisodeRecorder` with the fields `flightrl.rollout` records;
+    ``render()`` sends the steps not sent yet as a live chunk; at the episode end (terminated or
+    truncated), at a reset mid-episode, or at ``close()``, the episode is finished as one
+    recording named ``<name>_ep<k>``.
+
+    ``render_kwargs``: ``mode`` (save | serve | connect | off, default save), ``directory``
+    (save; default ``logs/render``), ``url`` (connect), ``port`` (serve gRPC port, 0 = any free
+    one), ``web`` (serve the web viewer too), ``name`` (episode name prefix; default
+    ``<aircraft>_<manoeuvre>_<6 hex>``), ``controller`` (stored in the flight-log metadata).
+    The sink is opened at the first data, so an env that never steps writes nothing.
+    """
+
+    KEYS = ("mode", "directory", "url", "port", "web", "name", "controller")
+
+    def __init__(self, env: FlightEnv, kwargs: dict) -> None:
+        import uuid
+
+        from flightrl.flightlog import EpisodeRecorder
+        from flightrl.viz.rerun import MODES
+
+        unknown = sorted(set(kwargs) - set(self.KEYS))
+        if unknown:
+            raise ValueError(f"unknown render_kwargs {unknown}; valid: {list(self.KEYS)}")
+        self.mode = str(kwargs.get("mode", "save"))
+        if self.mode not in MODES:
+            raise ValueError(f"render_kwargs mode must be one of {MODES}, got {self.mode!r}")
+        self.kwargs = kwargs
+        man = str(env.config.manoeuvre).split(":")[0].replace("/", "_").replace(".", "_")
+        self.name = str(kwargs.get("name") or f"{env.config.aircraft}_{man}_{uuid.uuid4().hex[:6]}")
+        self.env = env
+        self.rec = EpisodeRecorder(capacity=env.max_steps + 1)
+        self.sink = None
+        self.episode = 0
+        self.seed: int | None = None
+        self.paths: list = []  # .rrd files written (save mode)
+        self._rpm = [env.sim.node(p) for p in env.spec_aircraft.rpm_props]
+        env.step = self.step  # instance attributes shadow the class's methods
+        env.reset = self.reset
+
+    @property
+    def episode_name(self) -> str:
+        return f"{self.name}_ep{self.episode:04d}"
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if len(self.rec):
+            self._finish(False, False, "reset before the end")
+        self.seed = seed
+        return type(self.env).reset(self.env, seed=seed, options=options)
+
+    def step(self, action):
+        env = self.env
+        out = type(env).step(env, action)
+        _, reward, terminated, truncated, info = out
+        st, ref = env.state, env._ref
+        j, s, k = min(env.step_index, env.max_steps), env.stride, env.config.lookahead
+        self.rec.append(
+            t=info["t"], pos=st.pos, vel=st.vel, quat=st.quat, rates=st.rates,
+            action=env.prev_action, reward=reward, ref_pos=ref["pos"][j], ref_vel=ref["vel"][j],
+            ref_quat=ref["quat"][j], ref_rates=ref["rates"][j], reward_terms=info["reward_terms"],
+            lookahead=ref["pos"][j + s: j + s * k + 1: s],
+            rotor_rpm=np.array([n.get_double_value() for n in self._rpm]) if self._rpm else None,
+        )
+        if terminated or truncated:
+            self._finish(terminated, truncated, info["termination"])
+        return out
+
+    def render(self) -> None:
+        if len(self.rec):
+            self._open().log_chunk(self.rec.view(**self._meta()), self.episode_name)
+
+    def close(self) -> None:
+        if len(self.rec):
+            self._finish(False, False, "closed before the end")
+        if self.sink is not None:
+            self.sink.close()
+            self.sink = None
+
+    def _meta(self) -> dict:
+        from flightrl.rollout import env_meta
+
+        return {**env_meta(self.env), "seed": self.seed,
+                "controller": str(self.kwargs.get("controller", ""))}
+
+    def _open(self):
+        if self.sink is None:
+            from flightrl.viz.rerun import RerunSink
+
+            kw = self.kwargs
+            self.sink = RerunSink(self.mode, directory=kw.get("directory", "logs/render"),
+                                  url=kw.get("url"), grpc_port=int(kw.get("port", 9876)),
+                                  web=bool(kw.get("web", False)))
+        return self.sink
+
+    def _finish(self, terminated: bool, truncated: bool, reason: str) -> None:
+        env = self.env
+        log = self.rec.finish(self._meta(), initial_state=env.initial_state.as_dict(),
+                              terminated=bool(terminated), truncated=bool(truncated),
+                              reason=reason)
+        path = self._open().log_episode(log, self.episode_name)
+        if path is not None:
+            self.paths.append(path)
+        self.episode += 1
