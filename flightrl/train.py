@@ -102,12 +102,12 @@ DEFAULT_CONFIG = TrainConfig(
     env=EnvConfig(
         aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5,
         init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
-        reward=RewardWeights(alive=1.0, pos=1.0, vel=0.1, att=0.5, rate=0.01, action=0.02,
-                             smooth=0.2, crash_penalty=10.0, cost_cap=1.0),
+        reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.05,
+                             smooth=0.1, crash_penalty=10.0, cost_cap=1.0),
     ),
     agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=1e-3, critic_lr=1e-3,
                      gamma=0.98, tau=0.005, learning_starts=5_000, loss="huber",
-                     sigma_init=0.2, sigma_final=0.05, sigma_schedule="linear",
+                     sigma_init=0.1, sigma_final=0.02, sigma_schedule="linear",
                      sigma_steps=100_000),
 )
 

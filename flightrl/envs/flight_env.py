@@ -20,9 +20,9 @@ range (`AircraftSpec.control_low/high`) times `action_scale`, linear on each sid
 whole range stays reachable (at action_scale 1) even when hover is not mid-range. Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
 raises `ValueError`; a list or any real dtype is converted to float64.
 
-Reward per step: `alive - min(sum_i w_i c_i, cost_cap)` with the quadratic costs c_i in
-`info["reward_terms"]`: pos |e_p|^2, vel |e_v|^2, att (1 - <q, q_ref>^2), rate |e_w|^2,
-action |a|^2, smooth |a - a_prev|^2.
+Reward per step: `alive - min(tracking, cost_cap) - effort` with the quadratic costs in
+`info["reward_terms"]`: tracking = w_pos |e_p|^2 + w_vel |e_v|^2 + w_att (1 - <q, q_ref>^2) +
+w_rate |e_w|^2 and effort = w_action |a|^2 + w_smooth |a - a_prev|^2.
 A crash subtracts `crash_penalty` once. Observation elements are clipped to +-100 (m, m/s,
 rad/s), so a blow-up never feeds huge numbers to a network; a NaN state gives an all-zero one.
 
@@ -62,8 +62,9 @@ class RewardWeights:
     action: float = 0.02
     smooth: float = 0.1
     crash_penalty: float = 10.0
-    # The summed cost is capped at this per step (inf = no cap). With the cap equal to `alive`
-    # every surviving step earns >= 0, so a crash is always the worst outcome.
+    # The tracking cost (pos + vel + att + rate terms) is capped at this per step (inf = no
+    # cap); the effort terms (action, smooth) are not, so chattering is always penalised. With
+    # the cap at `alive`, tracking badly still beats crashing.
     cost_cap: float = math.inf
 
 
@@ -269,9 +270,10 @@ class FlightEnv(gym.Env):
         self.state = st = self.sim.state()
         obs, terms = self._observe(st, a)
         w = self.config.reward
-        cost = (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
-                + w.rate * terms["rate"] + w.action * terms["action"] + w.smooth * terms["smooth"])
-        reward = w.alive - min(cost, w.cost_cap)
+        tracking = (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
+                    + w.rate * terms["rate"])
+        effort = w.action * terms["action"] + w.smooth * terms["smooth"]
+        reward = w.alive - min(tracking, w.cost_cap) - effort
         reason = st.fault
         if not reason and terms["pos"] > self._max_err2:
             reason = "position error beyond bound"
