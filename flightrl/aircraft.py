@@ -6,11 +6,15 @@ properties around the hover command, so action 0 is hover.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightrl.sim import Simulator
+from flightrl import frames
+from flightrl.sim import InitialState, Simulator, State
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,14 @@ class AircraftSpec:
     def hover_command(self, sim: Simulator) -> np.ndarray:
         """Control values that hold a hover, for this model loaded in `sim`."""
         raise NotImplementedError
+
+    def prepare(self, sim: Simulator) -> None:
+        """One-off set-up, called once by the environment right after loading the model (e.g. a
+        start-up sequence). Default: nothing."""
+
+    def reset(self, sim: Simulator, ic: InitialState, controls: dict[str, float]) -> State:
+        """Start an episode at `ic` with `controls` held. Default: spin up for `prespin_s`."""
+        return sim.reset(ic, controls, self.prespin_s)
 
 
 @dataclass(frozen=True)
@@ -93,7 +105,179 @@ QUADROTOR = QuadrotorSpec(
     geometry={"kind": "quadrotor", "arm_length": 0.225, "rotor_radius": 0.127},
 )
 
-AIRCRAFT: dict[str, AircraftSpec] = {QUADROTOR.name: QUADROTOR}
+# ------------------------------------------------------------------------------ helicopters
+LBF = 4.448222  # N per lbf
+LBFFT = 1.355818  # N m per lbf ft (and kg m^2 per slug ft^2)
+_HELI_CACHE: weakref.WeakKeyDictionary[Simulator, HeliModel] = weakref.WeakKeyDictionary()
+
+
+@dataclass
+class HeliModel:
+    """A helicopter's hover trim and control derivatives, measured on the loaded model with the
+    airframe held (`forces/hold-down`) in still air. SI units, body FLU. Controls are in the order
+    of the spec's control_props: collective, lateral cyclic, longitudinal cyclic, pedal/tail.
+
+    hover: hover controls. hover_quat: attitude (FLU -> ENU, heading 0) at which the hover rotor
+    force is vertical. force: rotor force at hover, N (FLU). gains: 4x4, rows (body-z force N,
+    roll, pitch, yaw moment N m) per unit of each control. rate_damping: 3x3, moment N m per
+    rad/s of body rate. collective/thrust/yaw_moment: table over the collective range (other
+    controls at hover) of body-z force N and yaw moment N m. mass kg, inertia kg m^2 (diagonal),
+    g m/s^2 (effective), nominal_rpm."""
+
+    hover: np.ndarray
+    hover_quat: np.ndarray
+    force: np.ndarray
+    gains: np.ndarray
+    rate_damping: np.ndarray
+    collective: np.ndarray
+    thrust: np.ndarray
+    yaw_moment: np.ndarray
+    mass: float
+    inertia: np.ndarray
+    g: float
+    nominal_rpm: float
+
+
+@dataclass(frozen=True)
+class HelicopterSpec(AircraftSpec):
+    """A single-main-rotor helicopter on JSBSim's FGRotor.
+
+    Controls (in this order): collective, lateral cyclic (+ rolls right), longitudinal cyclic
+    (+ pitches nose down), tail rotor / pedals (+ yaws nose right). Each episode the rotor spools up
+    at the hover command with the airframe held (`prespin_s`), then the helicopter is released at
+    the initial state. `setup` properties (governor on, ...) are written before every spool-up.
+    The hover command is trimmed numerically on the held airframe (`HeliModel`).
+    """
+
+    setup: tuple[tuple[str, float], ...] = ()
+    hover_guess: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    trim_settle_s: float = 0.4  # s of held flight per trim evaluation (servo, inflow, governor)
+
+    def reset(self, sim: Simulator, ic: InitialState, controls: dict[str, float]) -> State:
+        return sim.reset(ic, {**dict(self.setup), **controls}, self.prespin_s, hold_down=True)
+
+    def hover_command(self, sim: Simulator) -> np.ndarray:
+        return self.heli_model(sim).hover.copy()
+
+    def physics(self, sim: Simulator) -> dict:
+        """The `HeliModel` as a dict (mass kg, inertia kg m^2, g m/s^2, gains, ...)."""
+        return dataclasses.asdict(self.heli_model(sim))
+
+    def heli_model(self, sim: Simulator) -> HeliModel:
+        """Trim and control derivatives for this model loaded in `sim` (measured once per sim)."""
+        m = _HELI_CACHE.get(sim)
+        if m is None:
+            m = _HELI_CACHE[sim] = self._measure(sim)
+        return m
+
+    # ---------------------------------------------------------------------------- measuring
+    def _held_start(self, sim: Simulator, controls: np.ndarray,
+                    rates: np.ndarray | None = None) -> None:
+        """Spool up at `controls` with the airframe held, then keep it held (at body `rates`)."""
+        sim.reset(InitialState(pos=np.array([0.0, 0.0, 100.0])), self._controls(controls),
+                  self.prespin_s, hold_down=True)
+        self._hold(sim, rates)
+
+    @staticmethod
+    def _hold(sim: Simulator, rates: np.ndarray | None = None) -> None:
+        # Engaging hold-down zeroes the velocities, so engage it before placing the rates.
+        sim.set("forces/hold-down", 1.0)
+        if rates is not None:
+            sim._set_ic(InitialState(pos=np.array([0.0, 0.0, 100.0]), rates=rates))
+            sim.fdm.run_ic()
+
+    def _controls(self, u: np.ndarray) -> dict[str, float]:
+        return {**dict(self.setup), **dict(zip(self.control_props, (float(x) for x in u), strict=True))}
+
+    def _held_wrench(self, sim: Simulator, u: np.ndarray, seconds: float) -> np.ndarray:
+        """Hold controls `u` for `seconds` on the held airframe; (force N, moment N m), FLU."""
+        for name, value in zip(self.control_props, u, strict=True):
+            sim.set(name, float(value))
+        sim.step(int(round(seconds * sim.sim_hz)))
+        f = [sim.get(f"forces/fb{a}-total-lbs") for a in "xyz"]
+        m = [sim.get(f"moments/{a}-total-lbsft") for a in "lmn"]
+        return np.array([f[0] * LBF, -f[1] * LBF, -f[2] * LBF, m[0] * LBFFT, -m[1] * LBFFT, -m[2] * LBFFT])
+
+    def _measure(self, sim: Simulator) -> HeliModel:
+        low, high = np.asarray(self.control_low), np.asarray(self.control_high)
+        g = sim.get("accelerations/gravity-ft_sec2") * 0.3048 - 7.292115e-5**2 * 6378137.0
+        mass = sim.get("inertia/mass-slugs") * 14.59390
+        weight = mass * g
+        u = np.clip(np.asarray(self.hover_guess, float), low, high)
+        t = self.trim_settle_s
+        self._held_start(sim, u)
+
+        def residual(w: np.ndarray) -> np.ndarray:
+            return np.array([np.linalg.norm(w[:3]) - weight, *w[3:]])
+
+        # Newton on (|F| - W, L, M, N) with a finite-difference Jacobian, refreshed each step.
+        step = 0.02 * (high - low)
+        w = self._held_wrench(sim, u, 2 * t)
+        for _ in range(6):
+            jac = np.empty((4, 4))
+            for i in range(4):
+                du = np.zeros(4)
+                du[i] = step[i]
+                jac[:, i] = (residual(self._held_wrench(sim, u + du, t)) - residual(w)) / step[i]
+            u = np.clip(u - np.linalg.solve(jac, residual(w)), low, high)
+            w = self._held_wrench(sim, u, 2 * t)
+            r = residual(w)
+            if abs(r[0]) < 1e-3 * weight and np.all(np.abs(r[1:]) < 1e-3 * weight * 0.01):
+                break
+        gains = jac.copy()
+        gains[0] = jac[0]  # |F| derivative ~ body-z force derivative at hover
+        force = w[:3]
+        # Attitude that makes the hover rotor force vertical: the shortest rotation from F to up.
+        fhat = force / np.linalg.norm(force)
+        axis = np.cross(fhat, [0.0, 0.0, 1.0])
+        angle = math.atan2(np.linalg.norm(axis), fhat[2])
+        hover_quat = frames.quat_from_axis_angle(axis / max(np.linalg.norm(axis), 1e-12), angle)
+        # Rate damping: moments at held body rates (FGRotor's flapping sees the rates).
+        damping = np.zeros((3, 3))
+        for i in range(3):
+            rates = np.zeros(3)
+            rates[i] = 0.3
+            self._hold(sim, rates)
+            damping[:, i] = (self._held_wrench(sim, u, t)[3:] - w[3:]) / 0.3
+        self._hold(sim, np.zeros(3))
+        # Collective table (thrust and yaw moment), other controls at hover.
+        cols = np.linspace(low[0], high[0], 9)
+        table = np.array([self._held_wrench(sim, np.array([c, *u[1:]]), t) for c in cols])
+        slug_ft2 = LBFFT
+        inertia = np.array([sim.get(f"inertia/i{a}-slugs_ft2") for a in ("xx", "yy", "zz")]) * slug_ft2
+        sim.set("forces/hold-down", 0.0)
+        return HeliModel(hover=u, hover_quat=hover_quat, force=force, gains=gains,
+                         rate_damping=damping, collective=cols, thrust=table[:, 2],
+                         yaw_moment=table[:, 5], mass=mass, inertia=inertia, g=g,
+                         nominal_rpm=self.nominal_rpm)
+
+
+RC_HELI = HelicopterSpec(
+    name="rc-heli",
+    model="rc-heli",
+    description="flightrl 700-class aerobatic RC helicopter: 5 kg, R 0.79 m at 1800 rpm, "
+                "collective +-12 deg, governed (FGRotor)",
+    control_props=("fcs/collective-cmd-norm", "fcs/cyclic-lateral-cmd-norm",
+                   "fcs/cyclic-longitudinal-cmd-norm", "fcs/tail-pitch-cmd-norm"),
+    control_names=("collective", "lateral cyclic", "longitudinal cyclic", "tail pitch"),
+    control_low=(-1.0,) * 4,
+    control_high=(1.0,) * 4,
+    rpm_props=("propulsion/engine[0]/rotor-rpm",),
+    rotor_obs=True,
+    nominal_rpm=1800.0,
+    max_rate=40.0,
+    max_speed=40.0,
+    min_agl=0.25,
+    prespin_s=1.2,
+    setup=(("fcs/governor-active-norm", 1.0), ("fcs/governor-rpm-cmd", 1800.0)),
+    hover_guess=(0.27, 0.0, 0.0, 0.19),
+    trim_settle_s=0.4,
+    geometry={"kind": "helicopter", "main_rotor_radius": 0.79, "mast_height": 0.235,
+              "tail_boom_length": 0.93, "tail_rotor_radius": 0.139,
+              "fuselage_half_size": [0.35, 0.08, 0.15]},
+)
+
+AIRCRAFT: dict[str, AircraftSpec] = {QUADROTOR.name: QUADROTOR, RC_HELI.name: RC_HELI}
 
 
 def get_aircraft(name: str) -> AircraftSpec:

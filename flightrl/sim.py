@@ -163,10 +163,12 @@ class Simulator:
 
     # ------------------------------------------------------------------------------- stepping
     def reset(self, ic: InitialState, controls: dict[str, float] | None = None,
-              prespin_s: float = 0.0) -> State:
+              prespin_s: float = 0.0, hold_down: bool = False) -> State:
         """Re-initialise to `ic`. With `controls` and `prespin_s`, those controls are first held for
         `prespin_s` seconds from a fixed state (rotors spin up), then the vehicle is placed at `ic`
-        with its rotors spinning. Deterministic: the same ic gives the same state bit for bit."""
+        with its rotors spinning. Deterministic: the same ic gives the same state bit for bit.
+        `hold_down`: keep the airframe fixed during the prespin (JSBSim `forces/hold-down`), so
+        the rotors spool up in still air (helicopters)."""
         fdm = self.fdm
         fdm.reset_to_initial_conditions(0)
         self.set_wind(np.zeros(3), np.zeros(3))
@@ -175,8 +177,14 @@ class Simulator:
             fdm.run_ic()
             for name, value in controls.items():
                 self.set(name, value)
+            # --- hold-down prespin (helicopters, issue 6) ---
+            if hold_down:
+                fdm["forces/hold-down"] = 1.0
             for _ in range(int(round(prespin_s * self.sim_hz))):
                 fdm.run()
+            if hold_down:
+                fdm["forces/hold-down"] = 0.0
+            # --- end hold-down prespin ---
         elif controls:
             for name, value in controls.items():
                 self.set(name, value)

@@ -168,6 +168,7 @@ class FlightEnv(gym.Env):
         self.sim = Simulator(a.model, cfg.sim_hz, cfg.origin_agl, a.max_rate, a.max_speed, a.min_agl)
         self.substeps = int(round(cfg.sim_hz / cfg.agent_hz))
         self.dt = 1.0 / cfg.agent_hz
+        a.prepare(self.sim)  # one-off start-up (e.g. the AH-1S lift-off); issue 6
         self.hover = a.hover_command(self.sim)
         self._control_nodes = [self.sim.node(p) for p in a.control_props]
         self._rpm_nodes = [self.sim.node(p) for p in a.rpm_props] if a.rotor_obs else []
@@ -252,7 +253,7 @@ class FlightEnv(gym.Env):
         self.initial_state = ic
         self.wind.reset(np.random.default_rng(rng.integers(2**63)))
         hover_controls = dict(zip(self.spec_aircraft.control_props, self.hover.tolist()))
-        self.state = self.sim.reset(ic, hover_controls, self.spec_aircraft.prespin_s)
+        self.state = self.spec_aircraft.reset(self.sim, ic, hover_controls)  # spin-up; issue 6
         self.step_index = 0
         self.prev_action = np.zeros(self.n_act)
         self._apply_wind()
