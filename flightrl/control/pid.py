@@ -107,6 +107,12 @@ CONTROLLERS = {"pid": PIDController}
 
 def make_controller(name: str, env):
     try:
-        return CONTROLLERS[name](env)
+        cls = CONTROLLERS[name]
     except KeyError:
         raise ValueError(f"unknown controller {name!r}; available: {', '.join(CONTROLLERS)}") from None
+    # --- helicopters (issue 6): "pid" is the helicopter baseline for HelicopterSpec aircraft ---
+    if name == "pid" and hasattr(env.unwrapped.spec_aircraft, "heli_model"):
+        from flightrl.control.heli import HeliController
+
+        cls = HeliController
+    return cls(env)
