@@ -170,6 +170,12 @@ class Simulator:
         `hold_down`: keep the airframe fixed during the prespin (JSBSim `forces/hold-down`), so
         the rotors spool up in still air (helicopters)."""
         fdm = self.fdm
+        # --- hold-down prespin (helicopters, issue 6): the re-initialisation runs the rotor model
+        # once at the current initial condition, and FGRotor keeps that inflow, so start it from
+        # the same state every time ---
+        if hold_down:
+            self._set_ic(InitialState(pos=np.array([0.0, 0.0, 100.0])))
+        # --- end ---
         fdm.reset_to_initial_conditions(0)
         self.set_wind(np.zeros(3), np.zeros(3))
         if controls and prespin_s > 0:
@@ -179,6 +185,7 @@ class Simulator:
                 self.set(name, value)
             # --- hold-down prespin (helicopters, issue 6) ---
             if hold_down:
+                self._zero_ic_wind()
                 fdm["forces/hold-down"] = 1.0
             for _ in range(int(round(prespin_s * self.sim_hz))):
                 fdm.run()
@@ -190,8 +197,16 @@ class Simulator:
                 self.set(name, value)
         self._set_ic(ic)
         fdm.run_ic()
+        if hold_down:  # issue 6
+            self._zero_ic_wind()
         self.time = 0.0
         return self.state()
+
+    def _zero_ic_wind(self) -> None:
+        """run_ic() sets the wind from the initial condition, which carries a history-dependent
+        round-off wind (~1e-16 ft/s) from the velocity conversions; FGRotor's hub-velocity
+        direction resolves it, so clear it for bitwise-reproducible helicopter episodes (issue 6)."""
+        self.set_wind(np.zeros(3), np.zeros(3))
 
     def _set_ic(self, ic: InitialState) -> None:
         fdm = self.fdm
