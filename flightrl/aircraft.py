@@ -121,7 +121,9 @@ class HeliModel:
     force is vertical. force: rotor force at hover, N (FLU). gains: 4x4, rows (body-z force N,
     roll, pitch, yaw moment N m) per unit of each control. rate_damping: 3x3, moment N m per
     rad/s of body rate. collective/thrust/yaw_moment: table over the collective range (other
-    controls at hover) of body-z force N and yaw moment N m. mass kg, inertia kg m^2 (diagonal),
+    controls at hover) of body-z force N and yaw moment N m. thrust_per_climb: change of the
+    body-z force with the climb speed along body z, N per m/s. edge_speed/edge_thrust: the gain of
+    body-z force (N) with the edgewise air speed (m/s, translational lift). mass kg, inertia kg m^2 (diagonal),
     g m/s^2 (effective), nominal_rpm."""
 
     hover: np.ndarray
@@ -132,6 +134,9 @@ class HeliModel:
     collective: np.ndarray
     thrust: np.ndarray
     yaw_moment: np.ndarray
+    thrust_per_climb: float
+    edge_speed: np.ndarray
+    edge_thrust: np.ndarray
     mass: float
     inertia: np.ndarray
     g: float
@@ -179,11 +184,14 @@ class HelicopterSpec(AircraftSpec):
         self._hold(sim, rates)
 
     @staticmethod
-    def _hold(sim: Simulator, rates: np.ndarray | None = None) -> None:
-        # Engaging hold-down zeroes the velocities, so engage it before placing the rates.
+    def _hold(sim: Simulator, rates: np.ndarray | None = None, vel: np.ndarray | None = None) -> None:
+        """Hold the airframe level, moving at `vel` (m/s ENU) and turning at `rates` (rad/s FLU)."""
+        # Engaging hold-down zeroes the velocities, so engage it before placing them.
         sim.set("forces/hold-down", 1.0)
-        if rates is not None:
-            sim._set_ic(InitialState(pos=np.array([0.0, 0.0, 100.0]), rates=rates))
+        if rates is not None or vel is not None:
+            sim._set_ic(InitialState(pos=np.array([0.0, 0.0, 100.0]),
+                                     rates=np.zeros(3) if rates is None else rates,
+                                     vel=np.zeros(3) if vel is None else vel))
             sim.fdm.run_ic()
 
     def _controls(self, u: np.ndarray) -> dict[str, float]:
@@ -239,6 +247,17 @@ class HelicopterSpec(AircraftSpec):
             rates[i] = 0.3
             self._hold(sim, rates)
             damping[:, i] = (self._held_wrench(sim, u, t)[3:] - w[3:]) / 0.3
+        # Thrust change with the axial (climb) speed through the rotor, at +-1 m/s.
+        axial = []
+        for v in (1.0, -1.0):
+            self._hold(sim, vel=np.array([0.0, 0.0, v]))
+            axial.append(self._held_wrench(sim, u, t)[2])
+        # Thrust gain with the edgewise speed (translational lift), along body x.
+        edge_speeds = np.array([0.0, 1.5, 3.0, 4.5, 6.0, 9.0, 12.0, 16.0])
+        edge = []
+        for v in edge_speeds:
+            self._hold(sim, vel=np.array([v, 0.0, 0.0]))
+            edge.append(self._held_wrench(sim, u, t)[2])
         self._hold(sim, np.zeros(3))
         # Collective table (thrust and yaw moment), other controls at hover.
         cols = np.linspace(low[0], high[0], 9)
@@ -248,7 +267,9 @@ class HelicopterSpec(AircraftSpec):
         sim.set("forces/hold-down", 0.0)
         return HeliModel(hover=u, hover_quat=hover_quat, force=force, gains=gains,
                          rate_damping=damping, collective=cols, thrust=table[:, 2],
-                         yaw_moment=table[:, 5], mass=mass, inertia=inertia, g=g,
+                         yaw_moment=table[:, 5], thrust_per_climb=(axial[0] - axial[1]) / 2.0,
+                         edge_speed=edge_speeds, edge_thrust=np.array(edge) - edge[0],
+                         mass=mass, inertia=inertia, g=g,
                          nominal_rpm=self.nominal_rpm)
 
 

@@ -12,7 +12,8 @@ Loops (all vectors world ENU or body FLU, SI):
     R_d from z_d and the reference heading, or R_ref itself in attitude manoeuvres (flips)
     w_d = -k_att vee(R_d^T R - R^T R_d) / 2 - k_i int(e_R) + w_ref     desired rates, rad/s
     tau = J k_rate (w_d - w) + w x J w                                   wanted moments, N m
-    collective from the thrust m f.z_b (signed: negative collective pushes "down" the body),
+    collective from the thrust m f.z_b (signed: negative collective pushes "down" the body) and
+    the climb speed along the shaft (inflow), via the measured still-air table,
     cyclic and tail from G^-1 (tau - D w - collective torque), G = moment per control.
 """
 
@@ -62,6 +63,7 @@ class HeliController:
         order = np.argsort(m.thrust)
         self.thrust_table = m.thrust[order]
         self.collective_table = m.collective[order]
+        self.side_force = np.array([m.force[0], m.force[1], 0.0])  # N, body FLU, at hover
         self.low = np.asarray(spec.control_low, float)
         self.high = np.asarray(spec.control_high, float)
         self.reset()
@@ -87,6 +89,9 @@ class HeliController:
         r_ref = frames.quat_to_rotmat(ref.quat[0])
         w_ref = ref.rates[0]
         rot = st.rot
+        # The rotor force has a sideways part at hover (tail-rotor thrust): the main rotor's thrust
+        # axis must carry the rest, so take that part (turned into the world) out of the demand.
+        f = f - rot @ self.side_force / m.mass
         # Upright or inverted: the thrust axis follows the side the reference attitude asks for.
         sign = 1.0 if r_ref[:, 2] @ f >= 0.0 else -1.0
         # Tilt limit about the thrust axis: keep the vertical part, scale the horizontal part.
@@ -114,6 +119,13 @@ class HeliController:
         tau = j * k_rate * (w_d - w) + np.cross(w, j * w)
         # Collective from the thrust along the body z axis (signed), via the measured table.
         thrust = m.mass * (f @ rot[:, 2])
+        # The table is for still air: climbing along the shaft costs thrust (inflow), so ask more.
+        # Only the vertical speed counts: in forward flight the edgewise flow lowers the induced
+        # inflow instead (translational lift).
+        climb = float(st.vel[2] * rot[2, 2])
+        thrust -= m.thrust_per_climb * climb
+        edgewise = float(np.linalg.norm(st.vel - (st.vel @ rot[:, 2]) * rot[:, 2]))
+        thrust -= np.sign(thrust) * float(np.interp(edgewise, m.edge_speed, m.edge_thrust))
         collective = float(np.interp(thrust, self.thrust_table, self.collective_table))
         yaw_col = float(np.interp(collective, m.collective, m.yaw_moment))
         need = tau - m.rate_damping @ w - np.array([0.0, 0.0, yaw_col])
