@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from flightrl import frames
-from flightrl.sim import InitialState, Simulator, State
+from flightrl.sim import InitialState, Simulator, State, silenced
 
 
 @dataclass(frozen=True)
@@ -298,7 +299,153 @@ RC_HELI = HelicopterSpec(
               "fuselage_half_size": [0.35, 0.08, 0.15]},
 )
 
-AIRCRAFT: dict[str, AircraftSpec] = {QUADROTOR.name: QUADROTOR, RC_HELI.name: RC_HELI}
+
+
+class _Climb:
+    """Reference for the start-up: min-jerk climb from (0, 0, z0) to the origin in `climb_s` s
+    after `wait_s` s, heading 0, then hold. `sample(t)` gives arrays of shape (1, .)."""
+
+    def __init__(self, z0: float, wait_s: float, climb_s: float):
+        self.z0, self.wait_s, self.climb_s = z0, wait_s, climb_s
+
+    def sample(self, t: float) -> types.SimpleNamespace:
+        tau = min(max((float(np.atleast_1d(t)[0]) - self.wait_s) / self.climb_s, 0.0), 1.0)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.climb_s
+        dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.climb_s**2
+        z = -self.z0
+        return types.SimpleNamespace(
+            pos=np.array([[0.0, 0.0, self.z0 + z * s]]), vel=np.array([[0.0, 0.0, z * ds]]),
+            acc=np.array([[0.0, 0.0, z * dds]]), quat=np.array([[1.0, 0.0, 0.0, 0.0]]),
+            rates=np.zeros((1, 3)))
+
+
+@dataclass(frozen=True)
+class AH1SSpec(HelicopterSpec):
+    """JSBSim's bundled AH-1S Cobra, flown through its pilot inputs with its own RPM governor
+    (its AFCS stays off: the controller or the policy is the stabiliser).
+
+    JSBSim can trim it only on the ground (JSBSim issue #1139), so `prepare()` flies the start-up
+    once: the helicopter stands on its skids (JSBSim ground trim), spools up with the governor,
+    lifts off and climbs to the hover point under the helicopter baseline, hovers, and the hover
+    state is snapshotted: its controls become the hover command and its attitude the episode's
+    initial attitude (on top of the reference's). Episodes then spool up on the held airframe at
+    those controls for `prespin_s` and start from the snapshot. The hover point is at least
+    `min_hover_agl` above the ground (the skids are 2 m below the CG): a lower `origin_agl` is
+    raised to it. Ground effect is on for the start-up and off in episodes (it is nil at 10 m+).
+    """
+
+    min_hover_agl: float = 10.0  # m
+    ground_cg_agl: float = 2.05  # m, CG height standing on the skids
+    startup: dict = field(default_factory=dict)  # filled by prepare(): the start-up's numbers
+
+    def prepare(self, sim: Simulator) -> None:
+        if sim in _HELI_CACHE:
+            return
+        sim.origin_agl = max(sim.origin_agl, self.min_hover_agl)
+        held = self._measure(sim)  # control derivatives on the held airframe, at altitude
+        _HELI_CACHE[sim] = held
+        _HELI_CACHE[sim] = self._fly_startup(sim, held)
+
+    def reset(self, sim: Simulator, ic: InitialState, controls: dict[str, float]) -> State:
+        quat = frames.quat_mul(np.asarray(ic.quat, float), self.heli_model(sim).hover_quat)
+        ic = dataclasses.replace(ic, quat=quat)
+        return super().reset(sim, ic, controls)
+
+    def heli_model(self, sim: Simulator) -> HeliModel:
+        if sim not in _HELI_CACHE:
+            self.prepare(sim)
+        return _HELI_CACHE[sim]
+
+    def _fly_startup(self, sim: Simulator, held: HeliModel) -> HeliModel:
+        from flightrl.control.heli import HeliController
+
+        fdm, dt = sim.fdm, 1.0 / 50.0
+        substeps = max(1, int(round(sim.sim_hz * dt)))
+        z_ground = self.ground_cg_agl - sim.origin_agl
+        # 1. On the ground: skids on the ground, rotor at rest, JSBSim's ground trim.
+        fdm.reset_to_initial_conditions(0)
+        sim.set_wind(np.zeros(3), np.zeros(3))
+        sim._set_ic(InitialState(pos=np.array([0.0, 0.0, z_ground])))
+        fdm.run_ic()
+        for name, value in (*self.setup, ("propulsion/engine/groundeffect-scale-norm", 1.0)):
+            sim.set(name, value)
+        u = np.array([0.0, *held.hover[1:]])  # collective down, cyclic and pedals at trim
+        for name, value in zip(self.control_props, u, strict=True):
+            sim.set(name, float(value))
+        with silenced():
+            try:
+                fdm["simulation/do_simple_trim"] = 2  # ground trim
+                trimmed = True
+            except Exception:  # noqa: BLE001 (JSBSim raises its own trim failure types)
+                trimmed = False
+        # 2. Spool up on the ground with the governor.
+        sim.step(int(round(10.0 * sim.sim_hz)))
+        rpm_ground = sim.get(self.rpm_props[0])
+        # 3. Lift off and climb to the hover point with the controller, then hover.
+        wait_s, climb_s, hover_s, average_s = 1.0, 15.0, 30.0, 5.0
+        flight = types.SimpleNamespace(
+            spec_aircraft=self, sim=sim, state=sim.state(), step_index=0, dt=dt,
+            config=types.SimpleNamespace(lead_in_s=0.0), reference=_Climb(z_ground, wait_s, climb_s))
+        flight.unwrapped = flight
+        ctl = HeliController(flight)
+        n = int(round((wait_s + climb_s + hover_s) / dt))
+        log_u, log_pos = [], []
+        for i in range(n):
+            u = ctl.controls(flight)
+            for name, value in zip(self.control_props, u, strict=True):
+                sim.set(name, float(value))
+            sim.step(substeps)
+            flight.step_index = i + 1
+            flight.state = sim.state()
+            log_u.append(u)
+            log_pos.append(flight.state.pos)
+        k = int(round(average_s / dt))
+        pos = np.array(log_pos[-int(round(hover_s / dt)):])
+        st = flight.state
+        roll, pitch, _ = frames.quat_to_euler(st.quat)
+        hover = np.mean(log_u[-k:], axis=0)
+        self.startup.update({
+            "ground_trim": trimmed, "rotor_rpm_on_ground": rpm_ground,
+            "rotor_rpm_hover": sim.get(self.rpm_props[0]),
+            "hover_max_horizontal_error_m": float(np.max(np.linalg.norm(pos[:, :2], axis=1))),
+            "hover_max_vertical_error_m": float(np.max(np.abs(pos[:, 2]))),
+            "hover_controls": hover.tolist(), "hover_roll_pitch_deg": [math.degrees(roll), math.degrees(pitch)],
+        })
+        return dataclasses.replace(held, hover=hover,
+                                   hover_quat=frames.quat_from_euler(roll, pitch, 0.0))
+
+
+AH1S = AH1SSpec(
+    name="ah1s",
+    model="ah1s",
+    description="JSBSim's bundled AH-1S Cobra: 8500 lb, 44 ft rotor at 324 rpm, own governor, "
+                "AFCS off; ground trim, lift-off and hover snapshot at start-up",
+    control_props=("fcs/collective-cmd-norm", "fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm",
+                   "fcs/rudder-cmd-norm"),
+    control_names=("collective", "lateral cyclic", "longitudinal cyclic", "pedals"),
+    control_low=(0.0, -1.0, -1.0, -1.0),
+    control_high=(1.0, 1.0, 1.0, 1.0),
+    rpm_props=("propulsion/engine[0]/rotor-rpm",),
+    rotor_obs=True,
+    nominal_rpm=324.0,
+    max_rate=5.0,
+    max_speed=60.0,
+    min_agl=2.5,
+    prespin_s=8.0,
+    setup=(("fcs/rpm-governor-active-norm", 1.0), ("fcs/adj/collective-profile", 0.0),
+           ("fcs/adj/center-sensitivity", 1.0), ("propulsion/engine/groundeffect-scale-norm", 0.0),
+           ("ap/afcs/pitch-channel-active-norm", 0.0), ("ap/afcs/roll-channel-active-norm", 0.0),
+           ("ap/afcs/yaw-channel-active-norm", 0.0), ("ap/afcs/altitude-channel-active-norm", 0.0)),
+    hover_guess=(0.615, 0.19, -0.156, 0.39),
+    trim_settle_s=1.0,
+    geometry={"kind": "helicopter", "main_rotor_radius": 6.71, "mast_height": 2.0,
+              "tail_boom_length": 8.1, "tail_rotor_radius": 1.3,
+              "fuselage_half_size": [3.0, 0.5, 0.8]},
+)
+
+AIRCRAFT: dict[str, AircraftSpec] = {QUADROTOR.name: QUADROTOR, RC_HELI.name: RC_HELI,
+                                     AH1S.name: AH1S}
 
 
 def get_aircraft(name: str) -> AircraftSpec:

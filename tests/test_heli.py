@@ -187,3 +187,60 @@ def test_heli_random_and_extreme_actions_never_produce_nan():
     assert crashes > 5
     assert reasons <= {"ground contact", "extreme body rate", "extreme speed", "nan",
                        "position error beyond bound"}
+
+
+# ------------------------------------------------------------------------------------ AH-1S
+@pytest.fixture(scope="module")
+def ah1s_env():
+    return FlightEnv(aircraft="ah1s", manoeuvre="hover:duration=30",
+                     init={"pos": 0.0, "att": 0.0, "vel": 0.0, "rates": 0.0})
+
+
+def test_ah1s_startup_trims_on_the_ground_lifts_off_and_snapshots_hover(ah1s_env):
+    from flightrl.aircraft import AH1S
+
+    s = AH1S.startup
+    assert s["ground_trim"] is True
+    assert s["rotor_rpm_on_ground"] > 0.97 * AH1S.nominal_rpm  # spooled up by its governor
+    assert s["hover_max_horizontal_error_m"] < 0.5 and s["hover_max_vertical_error_m"] < 0.5
+    assert ah1s_env.sim.origin_agl >= AH1S.min_hover_agl  # hover point raised clear of the skids
+    m = AH1S.heli_model(ah1s_env.sim)
+    np.testing.assert_allclose(ah1s_env.hover, m.hover)
+    assert 0.3 < m.hover[0] < 0.8
+
+
+def test_ah1s_pid_hover_holds_3_ft_horizontal_2_ft_vertical_for_30_s(ah1s_env):
+    env = ah1s_env
+    ctl = make_controller("pid", env)
+    assert isinstance(ctl, HeliController)
+    env.reset(seed=0)
+    ctl.reset()
+    err = []
+    while True:
+        _, _, term, trunc, info = env.step(ctl.act(env))
+        err.append(env.state.pos - env.reference_at(env.step_index)[0])
+        if term or trunc:
+            break
+    err = np.array(err) / 0.3048  # ft
+    assert info["termination"] == "" and len(err) * env.dt == pytest.approx(30.0)
+    assert np.linalg.norm(err[:, :2], axis=1).max() <= 3.0
+    assert np.abs(err[:, 2]).max() <= 2.0
+
+
+def test_ah1s_env_is_deterministic_after_a_different_history(ah1s_env):
+    env = ah1s_env
+    acts = np.random.default_rng(1).uniform(-0.3, 0.3, (30, 4)).astype(np.float32)
+
+    def run():
+        obs, _ = env.reset(seed=7)
+        out = [obs.tobytes()]
+        for a in acts:
+            obs, r, *_ = env.step(a)
+            out.append((obs.tobytes(), r))
+        return out
+
+    first = run()
+    env.reset(seed=3)
+    for _ in range(20):
+        env.step(env.action_space.sample())
+    assert run() == first
