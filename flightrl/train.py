@@ -60,10 +60,13 @@ class TrainSettings:
     save_buffer: bool = True
     log_every: int = 1_000
     torch_threads: int = 1
-    # Curriculum: initial-offset bounds grow linearly from `curriculum_start` x the configured
-    # ones to 1x over the first `curriculum_steps` steps (0 = off).
+    # Curriculum over the first `curriculum_steps` steps (0 = off), both linear: the
+    # initial-offset bounds grow from `curriculum_start` x the configured ones to 1x, and the
+    # position weight of the reward from env.reward.pos to `curriculum_pos_weight` (0 = fixed),
+    # as in Learning to Fly: a wide basin first, precision later.
     curriculum_start: float = 1.0
     curriculum_steps: int = 0
+    curriculum_pos_weight: float = 0.0
     logdir: str = "logs"
     prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
 
@@ -79,6 +82,7 @@ class TrainSettings:
             (self.torch_threads >= 1, "torch_threads must be >= 1"),
             (0.0 < self.curriculum_start <= 1.0, "curriculum_start must be in (0, 1]"),
             (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
+            (self.curriculum_pos_weight >= 0, "curriculum_pos_weight must be >= 0"),
             (bool(self.run) and "/" not in self.run, "run must be a non-empty name without '/'"),
         ]
         for ok, msg in checks:
@@ -98,14 +102,14 @@ class TrainConfig:
 # The embedded default: quadrotor hover from 1 m / 15 deg offsets.
 DEFAULT_CONFIG = TrainConfig(
     train=TrainSettings(run="quad-hover", algo="td3", steps=150_000, envs=2, eval_every=10_000,
-                        curriculum_start=0.3, curriculum_steps=60_000),
+                        curriculum_start=0.3, curriculum_steps=80_000, curriculum_pos_weight=10.0),
     env=EnvConfig(
         aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5,
         init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
-        reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.05,
-                             smooth=0.1, crash_penalty=10.0, cost_cap=1.0),
+        reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.1,
+                             smooth=0.5, crash_penalty=10.0, cost_cap=1.0),
     ),
-    agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=1e-3, critic_lr=1e-3,
+    agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=3e-4, critic_lr=1e-3,
                      gamma=0.98, tau=0.005, learning_starts=5_000, loss="huber",
                      sigma_init=0.1, sigma_final=0.02, sigma_schedule="linear",
                      sigma_steps=100_000),
@@ -116,18 +120,12 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
                    base: TrainConfig | None = None) -> TrainConfig:
     """The default (or `base`) config, then the TOML file, then CLI overrides (nested dicts)."""
     cfg = base or DEFAULT_CONFIG
-    if path:
-        data = load_toml(path)
-        cfg = merge(cfg, data)
-        if "algo" in data.get("train", {}) and "agent" not in data:
-            pass
-    if overrides:
-        cfg = merge(cfg, overrides)
-    algo = cfg.train.algo
-    preset = {k: v for k, v in PRESETS[algo].items()}
-    explicit = (load_toml(path).get("agent", {}) if path else {}) | (overrides or {}).get("agent", {})
-    agent = dataclasses.replace(cfg.agent, **{k: v for k, v in preset.items() if k not in explicit})
-    cfg = dataclasses.replace(cfg, agent=agent)
+    data = load_toml(path) if path else {}
+    cfg = merge(merge(cfg, data), overrides or {})
+    # The algo preset (ddpg | td3) sets its fields unless the file or flags set them explicitly.
+    explicit = set(data.get("agent", {})) | set((overrides or {}).get("agent", {}))
+    preset = {k: v for k, v in PRESETS[cfg.train.algo].items() if k not in explicit}
+    cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **preset))
     cfg.env.validate()
     return cfg
 
@@ -222,13 +220,6 @@ class Trainer:
             raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
         if not self.resume:
             _atomic_write_bytes(self.run_dir / "config.toml", to_toml(self.cfg).encode() + b"\n")
-
-    def _eval_env_cfg(self, scale: float = 1.0) -> EnvConfig:
-        t = self.cfg.train
-        env = self.cfg.env
-        if t.eval_manoeuvre:
-            env = dataclasses.replace(env, manoeuvre=t.eval_manoeuvre)
-        return env
 
     def run(self) -> dict:
         cfg, t = self.cfg, self.cfg.train
@@ -357,6 +348,9 @@ class Trainer:
         frac = min(1.0, step / t.curriculum_steps)
         scale = t.curriculum_start + (1.0 - t.curriculum_start) * frac
         envs.call("set_init_scale", scale)
+        if t.curriculum_pos_weight > 0:
+            w0 = self.cfg.env.reward.pos
+            envs.call("set_reward_weight", "pos", w0 + (t.curriculum_pos_weight - w0) * frac)
 
     def _policy_extra(self, step: int, ev: dict | None = None) -> dict:
         e = self.cfg.env
@@ -439,8 +433,8 @@ class Trainer:
 
 
 def _score(ev: dict) -> float:
-    """Higher is better: success first, then low position error."""
-    return ev.get("success_rate", 0.0) * 10.0 - (1.0 - ev.get("crash_rate", 1.0) * 0) * ev.get("pos_rmse_m", 1e9)
+    """Higher is better: success rate first, then low position error (m)."""
+    return 10.0 * ev.get("success_rate", 0.0) - ev.get("pos_rmse_m", 1e9)
 
 
 def _postfix(row: dict, ev: dict) -> dict:

@@ -17,8 +17,9 @@ the observation has 43 elements.
 
 Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
 range (`AircraftSpec.control_low/high`) times `action_scale`, linear on each side of hover, so the
-whole range stays reachable (at action_scale 1) even when hover is not mid-range. Values outside [-1, 1] are clipped. NaN, inf or a wrong shape
-raises `ValueError`; a list or any real dtype is converted to float64.
+whole range stays reachable (at action_scale 1) even when hover is not mid-range. Values outside
+[-1, 1] are clipped. NaN, inf or a wrong shape raises `ValueError`; a list or any real dtype is
+converted to float64.
 
 Reward per step: `alive - min(tracking, cost_cap) - effort` with the quadratic costs in
 `info["reward_terms"]`: tracking = w_pos |e_p|^2 + w_vel |e_v|^2 + w_att (1 - <q, q_ref>^2) +
@@ -232,6 +233,12 @@ class FlightEnv(gym.Env):
         if not 0.0 <= scale <= 1.0:
             raise ValueError(f"init scale must be in [0, 1], got {scale}")
         self._init_scale = float(scale)
+
+    def set_reward_weight(self, name: str, value: float) -> None:
+        """Change one reward weight (a training curriculum), e.g. ("pos", 8.0)."""
+        if name not in {f.name for f in dataclasses.fields(RewardWeights)}:
+            raise ValueError(f"unknown reward weight {name!r}")
+        self.config.reward = dataclasses.replace(self.config.reward, **{name: float(value)})
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
