@@ -208,6 +208,7 @@ class Trainer:
         self.progress = progress
         self.ckpt_dir = run_dir / "checkpoints"
         self._stop_signal: int | None = None
+        self.sink = None  # a RerunSink for eval episodes when rerun != "off"
 
     # ------------------------------------------------------------------------------ set-up
     def _prepare_dir(self) -> None:
@@ -243,6 +244,10 @@ class Trainer:
             step, best, episodes = self._restore(ckpt, agent, buffer)
         self.agent, self.buffer = agent, buffer
         mlog = MetricsLog(self.run_dir / "metrics.jsonl")
+        if self.rerun != "off":
+            from flightrl.viz.rerun import RerunSink
+
+            self.sink = RerunSink(self.rerun, directory=self.run_dir / "rerun", url=self.rerun_url)
         print(buffer.describe(), file=sys.stderr)
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
               f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
@@ -336,6 +341,8 @@ class Trainer:
                 best = _score(last_eval)
                 agent.save_policy(self.run_dir / "policy.pt", self._policy_extra(step, last_eval))
         mlog.close()
+        if self.sink is not None:
+            self.sink.close()
         wall = time.perf_counter() - t_start
         return {"step": step, "wall_s": wall, "interrupted": self._stop_signal is not None,
                 "signal": self._stop_signal, "last_eval": last_eval, "best_score": best}
@@ -372,6 +379,8 @@ class Trainer:
         rec = evaluate(lambda env: policy, t.eval_manoeuvre or e.manoeuvre, episodes=t.eval_episodes,
                        seed=10_000, aircraft=e.aircraft, wind=e.wind,
                        env_overrides=policy_env_settings(e), init=dataclasses.asdict(e.init))
+        if self.sink is not None:
+            self._record_eval_episode(step)
         agg = rec["aggregate"]
         m = agg["metrics"]
         return {
@@ -380,6 +389,35 @@ class Trainer:
             "pos_max_m": m["pos_max_m"]["worst"], "att_rms_deg": m["att_rms_deg"]["mean"],
             "episodes": t.eval_episodes,
         }
+
+    def _record_eval_episode(self, step: int) -> None:
+        """Fly the first eval episode again and send it to Rerun with the critic's view of it:
+        Q(s, a) and the one-step TD error r + gamma (1 - terminated) Q(s', pi(s')) - Q(s, a)."""
+        from flightrl.rollout import rollout
+
+        t, e = self.cfg.train, self.cfg.env
+        env = FlightEnv(config=dataclasses.replace(e, manoeuvre=t.eval_manoeuvre or e.manoeuvre,
+                                                   lead_in_s=2.0))
+        seen: list[np.ndarray] = []
+
+        def policy(obs):
+            seen.append(obs)
+            return self.agent.act(obs, deterministic=True)
+
+        log = rollout(env, policy, seed=10_000, controller=f"{t.algo}@{step}")
+        final = env._observe(env.state, env.prev_action.tolist())[0]
+        obs = torch.from_numpy(np.stack(seen + [final]))
+        act = torch.from_numpy(log.action.astype(np.float32))
+        with torch.no_grad():
+            q = self.agent.critic(obs[:-1], act).amin(0)
+            q_next = self.agent.critic(obs[1:], self.agent.actor(obs[1:])).amin(0)
+        done = np.zeros(len(q), np.float32)
+        done[-1] = float(log.terminated)
+        target = torch.from_numpy(log.reward.astype(np.float32)) + self.cfg.agent.gamma * (
+            1 - torch.from_numpy(done)) * q_next
+        log.extras.update(q_value=q.numpy().astype(float), td_error=(target - q).numpy().astype(float))
+        env.close()
+        self.sink.log_episode(log, f"eval-step{step:08d}")
 
     def _checkpoint(self, agent: DDPG, buffer, step: int, best: float, episodes: int) -> None:
         """Buffer first (new file), then the checkpoint that names it, then drop older buffers."""

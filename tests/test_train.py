@@ -161,3 +161,18 @@ def test_bad_config_exits_2_with_one_line_naming_the_key(tmp_path, capsys, body,
     assert main(["train", "--config", str(path), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
+
+
+def test_rerun_save_records_eval_episodes_with_q_and_td(tmp_path):
+    from flightrl.viz.rerun import read_rrd_column, read_rrd_summary
+
+    cfg = _config(tmp_path, steps=1000)
+    assert main(["train", "--config", str(cfg), "--run", "rr", "--rerun", "save", "--no-progress"]) == 0
+    rrds = sorted((tmp_path / "logs" / "rr" / "rerun").glob("eval-step*.rrd"))
+    assert [p.name for p in rrds] == ["eval-step00001000.rrd"]
+    summary = read_rrd_summary(rrds[0])
+    steps = summary["/world/vehicle"]
+    assert steps > 10
+    assert summary["/plots/training/q_value"] == steps == summary["/plots/training/td_error"]
+    q = read_rrd_column(rrds[0], "/plots/training/q_value", "Scalars:scalars")
+    assert np.all(np.isfinite(np.asarray(q, dtype=float)))
