@@ -10,8 +10,8 @@
 
   Pilot inputs, normalised to [-1, 1] (values outside are clipped):
     fcs/collective-cmd-norm           main rotor collective, -12 .. +12 deg (+ = up thrust)
-    fcs/cyclic-lateral-cmd-norm       lateral cyclic, -10 .. +10 deg        (+ = roll right)
-    fcs/cyclic-longitudinal-cmd-norm  longitudinal cyclic, -10 .. +10 deg   (+ = nose down)
+    fcs/cyclic-lateral-cmd-norm       lateral cyclic, -12 .. +12 deg        (+ = roll right)
+    fcs/cyclic-longitudinal-cmd-norm  longitudinal cyclic, -12 .. +12 deg   (+ = nose down)
     fcs/tail-pitch-cmd-norm           tail rotor pitch, -25 .. +25 deg      (+ = nose right)
   Governor: fcs/governor-active-norm (1 = on, the default), set point fcs/governor-rpm-cmd.
   With the governor off the throttle is fcs/throttle-cmd-norm.
@@ -21,7 +21,7 @@
     <author>flightrl developers</author>
     <filecreationdate>2026-12-20</filecreationdate>
     <version>1.0</version>
-    <description>5 kg 700-class flybarless RC helicopter: R 0.79 m at 1800 rpm, collective +-12 deg, governed 5 kW motor</description>
+    <description>5 kg 700-class flybarless RC helicopter: R 0.79 m at 1800 rpm, collective and cyclic +-12 deg, governed 5 kW motor</description>
   </fileheader>
 
   <metrics>
@@ -116,11 +116,11 @@
     </channel>
 
     <channel name="lateral cyclic">
-      <!-- +-10 deg = +-0.174533 rad -->
+      <!-- +-12 deg = +-0.20944 rad -->
       <pure_gain name="fcs/cyclic-lateral-cmd-rad">
         <input> fcs/cyclic-lateral-cmd-norm </input>
-        <gain> 0.174533 </gain>
-        <clipto> <min> -0.174533 </min> <max> 0.174533 </max> </clipto>
+        <gain> 0.20944 </gain>
+        <clipto> <min> -0.20944 </min> <max> 0.20944 </max> </clipto>
       </pure_gain>
       <lag_filter name="fcs/cyclic-lateral-servo-rad">
         <input> fcs/cyclic-lateral-cmd-rad </input>
@@ -138,8 +138,8 @@
     <channel name="longitudinal cyclic">
       <pure_gain name="fcs/cyclic-longitudinal-cmd-rad">
         <input> fcs/cyclic-longitudinal-cmd-norm </input>
-        <gain> 0.174533 </gain>
-        <clipto> <min> -0.174533 </min> <max> 0.174533 </max> </clipto>
+        <gain> 0.20944 </gain>
+        <clipto> <min> -0.20944 </min> <max> 0.20944 </max> </clipto>
       </pure_gain>
       <lag_filter name="fcs/cyclic-longitudinal-servo-rad">
         <input> fcs/cyclic-longitudinal-cmd-rad </input>
