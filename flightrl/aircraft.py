@@ -454,5 +454,5 @@ def get_aircraft(name: str) -> AircraftSpec:
         return AIRCRAFT[name]
     except KeyError:
         raise ValueError(
-            f"unknown aircraft {name!r}; available: {', '.join(sorted(AIRCRAFT))}"
+            f"unknown aircraft {name!r}; available: {', '.join(AIRCRAFT)}"
         ) from None
