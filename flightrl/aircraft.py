@@ -148,8 +148,9 @@ class HeliModel:
 class HelicopterSpec(AircraftSpec):
     """A single-main-rotor helicopter on JSBSim's FGRotor.
 
-    Controls (in this order): collective, lateral cyclic (+ rolls right), longitudinal cyclic
-    (+ pitches nose down), tail rotor / pedals (+ yaws nose right). Each episode the rotor spools up
+    Controls (in this order): collective, lateral cyclic, longitudinal cyclic, tail rotor / pedals.
+    Their sense is the model's own and is measured (`HeliModel.gains`): for rc-heli + rolls right,
+    + pitches nose down and + yaws nose right; the AH-1S's + pedal yaws nose left. Each episode the rotor spools up
     at the hover command with the airframe held (`prespin_s`), then the helicopter is released at
     the initial state. `setup` properties (governor on, ...) are written before every spool-up.
     The hover command is trimmed numerically on the held airframe (`HeliModel`).
