@@ -137,3 +137,27 @@ def test_stable_baselines3_td3_runs_unchanged():
     model.learn(total_timesteps=500)
     assert model.num_timesteps == 500
     assert flightrl.__version__
+
+
+def test_observation_blocks_match_their_definitions():
+    """Every block, recomputed from the state and the reference in the plainest way."""
+    from flightrl import frames
+
+    env = FlightEnv(manoeuvre="circle:radius=2,speed=2", lead_in_s=0.5)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        obs, *_ = env.step(rng.uniform(-0.2, 0.2, 4))
+    st, i, k, h = env.state, env.step_index, env.config.lookahead, env.stride
+    ref = env.reference.sample((i + np.arange(k + 1) * h) * env.dt - env.config.lead_in_s)
+    r = st.rot
+    blocks = {name: obs[a:b] for name, a, b in env.obs_layout}
+    np.testing.assert_allclose(blocks["pos_error"], r.T @ (st.pos - ref.pos[0]), atol=1e-5)
+    np.testing.assert_allclose(blocks["vel_error"], r.T @ (st.vel - ref.vel[0]), atol=1e-5)
+    look = np.array([r.T @ (p - st.pos) for p in ref.pos[1:]]).ravel()
+    np.testing.assert_allclose(blocks["lookahead"], look, atol=1e-5)
+    np.testing.assert_allclose(blocks["attitude"], r.ravel(), atol=1e-6)
+    err = frames.quat_to_rotmat(ref.quat[0]).T @ r
+    np.testing.assert_allclose(blocks["att_error_6d"], np.concatenate([err[:, 0], err[:, 1]]), atol=1e-6)
+    np.testing.assert_allclose(blocks["rate_error"], st.rates - ref.rates[0], atol=1e-5)
+    np.testing.assert_allclose(blocks["prev_action"], env.prev_action, atol=1e-7)

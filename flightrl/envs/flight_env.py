@@ -184,7 +184,6 @@ class FlightEnv(gym.Env):
             if name in ("attitude", "att_error_6d", "prev_action"):
                 bound[i0:i1] = 1.0
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
-        self._obs_bound = bound
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
         self._ref = self._tabulate_reference()
         low, high = np.asarray(a.control_low), np.asarray(a.control_high)
@@ -192,8 +191,8 @@ class FlightEnv(gym.Env):
         self._span_up = (cfg.action_scale * (high - self.hover)).tolist()
         self._span_down = (cfg.action_scale * (self.hover - low)).tolist()
         self._max_err2 = cfg.max_pos_error**2
-        self._vecs = np.zeros((2 + cfg.lookahead, 3))
-        self._obs = np.zeros(n_obs)
+        self._x = np.zeros((2 + cfg.lookahead + 3, 3))
+        self._n_obs = n_obs
         self._init_scale = 1.0
         self.state = None
         self.step_index = 0
@@ -223,9 +222,11 @@ class FlightEnv(gym.Env):
         k, h = self.config.lookahead, self.stride
         m = self.max_steps + 1
         look = np.stack([s.pos[j * h: j * h + m] for j in range(1, k + 1)], axis=1)
-        block = np.concatenate([s.pos[:m, None], s.vel[:m, None], look], axis=1)
+        rot_t = np.swapaxes(rot, 1, 2)[:m]
+        # Subtracted from [p, v, -p x K, 0] in `_observe`; see there.
+        stack = np.concatenate([s.pos[:m, None], s.vel[:m, None], -look, -rot_t], axis=1)
         return {"t": t, "pos": s.pos, "vel": s.vel, "quat": s.quat, "rates": s.rates, "rot": rot,
-                "rotT": np.ascontiguousarray(np.swapaxes(rot, 1, 2)), "block": block}
+                "stack": np.ascontiguousarray(stack), "rates_list": s.rates[:m].tolist()}
 
     # ------------------------------------------------------------------------------- API
     def set_init_scale(self, scale: float) -> None:
@@ -323,34 +324,47 @@ class FlightEnv(gym.Env):
         self.sim.set_wind(mean, gust)
 
     def _observe(self, st, action: list[float]) -> tuple[np.ndarray, dict]:
-        """The observation (see the module docstring) and the reward's cost terms."""
+        """The observation (see the module docstring) and the reward's cost terms.
+
+        One matrix product does every frame change: the rows of X are p - p_ref, v - v_ref,
+        p_ref(t + k h) - p and R_ref^T, so X @ R gives the body-frame errors, the look-ahead
+        points and the attitude error R_ref^T R together (hot path: few numpy calls)."""
         i = min(self.step_index, self.max_steps)
         ref = self._ref
-        vecs = self._vecs  # rows: position, velocity, then K copies of the position
-        vecs[:] = st.pos
-        vecs[1] = st.vel
-        diff = vecs - ref["block"][i]  # p - p_ref, v - v_ref, p - p_ref(t + k h)
-        body = diff @ st.rot  # each row R^T v
-        body[2:] *= -1.0  # look-ahead points relative to the vehicle
-        m = ref["rotT"][i] @ st.rot  # attitude error R_ref^T R
-        e_w = st.rates - ref["rates"][i]
-        parts = [body.ravel(), st.rot.ravel(), m[:, :2].T.ravel(), e_w, self.prev_action]
+        k2 = 2 + self.config.lookahead
+        x = self._x
+        x[0] = st.pos
+        x[1] = st.vel
+        x[2:k2] = -st.pos
+        x[k2:] = 0.0
+        x -= ref["stack"][i]
+        y = x @ st.rot
+        rates, ref_rates = st.rates.tolist(), ref["rates_list"][i]
+        e_w = [rates[0] - ref_rates[0], rates[1] - ref_rates[1], rates[2] - ref_rates[2]]
+        o = np.empty(self._n_obs, np.float32)
+        n = 3 * k2
+        o[:n] = y[:k2].ravel()
+        o[n:n + 9] = st.rot.ravel()
+        o[n + 9:n + 15] = y[k2:, :2].T.ravel()
+        o[n + 15:n + 18] = e_w
+        o[n + 18:n + 18 + self.n_act] = action  # the action just applied: the next step's previous
         if self._rpm_nodes:
             nominal = self.spec_aircraft.nominal_rpm
-            parts.append([nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes])
-        obs = np.concatenate(parts, dtype=np.float32)
-        np.clip(obs, -self._obs_bound, self._obs_bound, out=obs)
-        sq = np.einsum("ij,ij->i", diff[:3], diff[:3]).tolist()
+            o[n + 18 + self.n_act:] = [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes]
+        np.minimum(o, OBS_BOUND, out=o)  # rotation entries and actions are within +-1 anyway
+        np.maximum(o, -OBS_BOUND, out=o)
+        yl = y.tolist()
+        (px, py, pz), (vx, vy, vz) = yl[0], yl[1]
         prev = self.prev_action.tolist()
         terms = {
-            "pos": sq[0], "vel": sq[1],
+            "pos": px * px + py * py + pz * pz, "vel": vx * vx + vy * vy + vz * vz,
             # 1 - <q, q_ref>^2 = 1 - (trace(R_ref^T R) + 1) / 4
-            "att": 0.75 - 0.25 * float(m[0, 0] + m[1, 1] + m[2, 2]),
-            "rate": float(e_w @ e_w),
-            "action": sum(x * x for x in action),
-            "smooth": sum((x - y) * (x - y) for x, y in zip(action, prev)),
+            "att": 0.75 - 0.25 * (yl[k2][0] + yl[k2 + 1][1] + yl[k2 + 2][2]),
+            "rate": e_w[0] * e_w[0] + e_w[1] * e_w[1] + e_w[2] * e_w[2],
+            "action": sum(a * a for a in action),
+            "smooth": sum((a - b) * (a - b) for a, b in zip(action, prev)),
         }
-        return obs, terms
+        return o, terms
 
     def _observation(self) -> np.ndarray:
         return self._observe(self.state, self.prev_action.tolist())[0]
