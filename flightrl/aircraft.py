@@ -43,6 +43,7 @@ class AircraftSpec:
     max_speed: float = 40.0
     min_agl: float = 0.1
     prespin_s: float = 0.4
+    start_agl: float = 2.0  # m, default height of the start point (EnvConfig.origin_agl=None)
     geometry: dict = field(default_factory=dict)
 
     @property
@@ -292,6 +293,7 @@ RC_HELI = HelicopterSpec(
     max_speed=40.0,
     min_agl=0.25,
     prespin_s=1.2,
+    start_agl=10.0,  # room for flips and inverted flight
     setup=(("fcs/governor-active-norm", 1.0), ("fcs/governor-rpm-cmd", 1800.0)),
     hover_guess=(0.27, 0.0, 0.0, 0.19),
     trim_settle_s=0.4,
@@ -434,6 +436,7 @@ AH1S = AH1SSpec(
     max_speed=60.0,
     min_agl=2.5,
     prespin_s=8.0,
+    start_agl=10.0,
     setup=(("fcs/rpm-governor-active-norm", 1.0), ("fcs/adj/collective-profile", 0.0),
            ("fcs/adj/center-sensitivity", 1.0), ("propulsion/engine/groundeffect-scale-norm", 0.0),
            ("ap/afcs/pitch-channel-active-norm", 0.0), ("ap/afcs/roll-channel-active-norm", 0.0),

@@ -15,17 +15,16 @@ ENV_IDS: dict[str, dict] = {
         "lead_in_s": 1.0,
         "init": {"pos": 0.3, "att": 5.0, "vel": 0.1, "rates": 0.1},
     },
-    # Helicopters (issue 6): our RC helicopter; 10 m up so flips and inverted flight clear the ground.
+    # Helicopters: our RC helicopter, starting 10 m up (its spec's start_agl) so flips and
+    # inverted flight clear the ground.
     "flightrl/HeliHover-v0": {
         "aircraft": "rc-heli",
         "manoeuvre": "hover:duration=15",
-        "origin_agl": 10.0,
         "init": {"pos": 1.0, "att": 15.0, "vel": 0.3, "rates": 0.3},
     },
     "flightrl/HeliTrack-v0": {
         "aircraft": "rc-heli",
         "manoeuvre": "step:dx=5,dz=5,at=5,smooth=5,hold=5",
-        "origin_agl": 10.0,
         "lead_in_s": 1.0,
         "init": {"pos": 0.3, "att": 5.0, "vel": 0.1, "rates": 0.1},
     },

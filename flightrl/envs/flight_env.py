@@ -95,7 +95,7 @@ class EnvConfig:
     lead_in_s: float = 0.0  # hover at the start point before the reference starts
     lookahead: int = 5
     lookahead_s: float = 0.5
-    origin_agl: float = 2.0  # m, height of the start point above the ground
+    origin_agl: float | None = None  # m, start point above the ground; None = the aircraft's
     max_pos_error: float = 3.0  # m, beyond this the episode is terminated
     action_scale: float = 1.0  # fraction of each control's range on either side of hover
     reward: RewardWeights = field(default_factory=RewardWeights)
@@ -166,6 +166,8 @@ class FlightEnv(gym.Env):
         self.reference: Reference = reference
         self.wind = make_wind(cfg.wind)
         a = self.spec_aircraft
+        if cfg.origin_agl is None:
+            cfg.origin_agl = a.start_agl
         self.sim = Simulator(a.model, cfg.sim_hz, cfg.origin_agl, a.max_rate, a.max_speed, a.min_agl)
         self.substeps = int(round(cfg.sim_hz / cfg.agent_hz))
         self.dt = 1.0 / cfg.agent_hz
