@@ -102,15 +102,18 @@ class TrainConfig:
 # The embedded default: quadrotor hover from 1 m / 15 deg offsets.
 DEFAULT_CONFIG = TrainConfig(
     train=TrainSettings(run="quad-hover", algo="td3", steps=150_000, envs=2, eval_every=10_000,
-                        curriculum_start=0.3, curriculum_steps=80_000, curriculum_pos_weight=10.0),
+                        eval_episodes=8, curriculum_start=0.3, curriculum_steps=80_000),
     env=EnvConfig(
         aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5,
         init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
         reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.1,
                              smooth=0.5, crash_penalty=10.0, cost_cap=1.0),
     ),
+    # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
+    # blurs the critic so much that the policy never gets precise.
     agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=3e-4, critic_lr=1e-3,
-                     gamma=0.98, tau=0.005, learning_starts=5_000, loss="huber",
+                     gamma=0.99, tau=0.005, learning_starts=5_000, loss="huber",
+                     target_noise=0.05, target_noise_clip=0.1,
                      sigma_init=0.1, sigma_final=0.02, sigma_schedule="linear",
                      sigma_steps=100_000),
 )
@@ -122,10 +125,12 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
     cfg = base or DEFAULT_CONFIG
     data = load_toml(path) if path else {}
     cfg = merge(merge(cfg, data), overrides or {})
-    # The algo preset (ddpg | td3) sets its fields unless the file or flags set them explicitly.
-    explicit = set(data.get("agent", {})) | set((overrides or {}).get("agent", {}))
-    preset = {k: v for k, v in PRESETS[cfg.train.algo].items() if k not in explicit}
-    cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **preset))
+    # Switching algo (ddpg <-> td3) applies that preset's fields, except those the file or the
+    # flags set explicitly; staying on the base config's algo keeps its tuned values.
+    if cfg.train.algo != (base or DEFAULT_CONFIG).train.algo:
+        explicit = set(data.get("agent", {})) | set((overrides or {}).get("agent", {}))
+        preset = {k: v for k, v in PRESETS[cfg.train.algo].items() if k not in explicit}
+        cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **preset))
     cfg.env.validate()
     return cfg
 
@@ -315,13 +320,7 @@ class Trainer:
                     self._apply_curriculum(envs, step)
                 if step >= next_eval:
                     next_eval += t.eval_every
-                    last_eval = self._evaluate(step)
-                    mlog.write("eval", step, **last_eval)
-                    agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step))
-                    score = _score(last_eval)
-                    if score > best:
-                        best = score
-                        agent.save_policy(self.run_dir / "policy.pt", self._policy_extra(step, last_eval))
+                    last_eval, best = self._eval_round(step, best, t_start, mlog)
                     bar.set_postfix(_postfix({}, last_eval), refresh=False)
                 if step >= next_ckpt:
                     next_ckpt += t.checkpoint_every
@@ -334,12 +333,7 @@ class Trainer:
         self._checkpoint(agent, buffer, step, best, episodes)
         mlog.write("checkpoint", step, final=True)
         if not (self.run_dir / "policy.pt").exists() or self._stop_signal is None:
-            last_eval = self._evaluate(step)
-            mlog.write("eval", step, **last_eval)
-            agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step))
-            if _score(last_eval) > best:
-                best = _score(last_eval)
-                agent.save_policy(self.run_dir / "policy.pt", self._policy_extra(step, last_eval))
+            last_eval, best = self._eval_round(step, best, t_start, mlog)
         mlog.close()
         if self.sink is not None:
             self.sink.close()
@@ -359,27 +353,46 @@ class Trainer:
             w0 = self.cfg.env.reward.pos
             envs.call("set_reward_weight", "pos", w0 + (t.curriculum_pos_weight - w0) * frac)
 
-    def _policy_extra(self, step: int, ev: dict | None = None) -> dict:
+    def _eval_round(self, step: int, best: float, t_start: float, mlog: MetricsLog) -> tuple[dict, float]:
+        """Evaluate the online actor and its Polyak-averaged target; keep the better as
+        `policy.pt` when it beats the best so far. Returns (the online actor's eval, best)."""
+        agent = self.agent
+        wall = time.perf_counter() - t_start
+        evals = {}
+        for which, net in (("online", agent.actor), ("target", agent.actor_target)):
+            evals[which] = ev = self._evaluate(step, net)
+            mlog.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
+        agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]))
+        which = max(evals, key=lambda k: _score(evals[k]))
+        if _score(evals[which]) > best:
+            best = _score(evals[which])
+            agent.save_policy(self.run_dir / "policy.pt",
+                              self._policy_extra(step, evals[which], actor=which),
+                              target=which == "target")
+        return evals["online"], best
+
+    def _policy_extra(self, step: int, ev: dict | None = None, actor: str = "online") -> dict:
         e = self.cfg.env
         return {"obs_layout": self.obs_layout, "aircraft": e.aircraft, "manoeuvre": e.manoeuvre,
                 "step": step, "algo": self.cfg.train.algo, "env": policy_env_settings(e),
+                "actor": actor,
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
 
-    def _evaluate(self, step: int) -> dict:
-        """Deterministic episodes with fixed seeds, by the `flightrl eval` protocol (2 s hover
-        lead-in left out of the metrics), from the training env's full initial offsets."""
+    def _evaluate(self, step: int, actor: torch.nn.Module) -> dict:
+        """Deterministic episodes of `actor` with fixed seeds, by the `flightrl eval` protocol
+        (2 s hover lead-in left out of the metrics), from the training env's full offsets."""
         from flightrl.evaluate import evaluate
 
         t, e = self.cfg.train, self.cfg.env
-        agent = self.agent
 
         def policy(obs):
-            return agent.act(obs, deterministic=True)
+            with torch.inference_mode():
+                return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
 
         rec = evaluate(lambda env: policy, t.eval_manoeuvre or e.manoeuvre, episodes=t.eval_episodes,
                        seed=10_000, aircraft=e.aircraft, wind=e.wind,
                        env_overrides=policy_env_settings(e), init=dataclasses.asdict(e.init))
-        if self.sink is not None:
+        if self.sink is not None and actor is self.agent.actor:
             self._record_eval_episode(step)
         agg = rec["aggregate"]
         m = agg["metrics"]

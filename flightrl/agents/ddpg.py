@@ -517,16 +517,18 @@ class DDPG:
             "activation": self.cfg.activation,
         }
 
-    def save_policy(self, path: str | os.PathLike, extra: dict | None = None) -> None:
+    def save_policy(self, path: str | os.PathLike, extra: dict | None = None, target: bool = False) -> None:
         """Write a small ``policy.pt`` (actor weights + spec + ``extra``) atomically.
 
-        ``extra`` (e.g. observation normaliser statistics) must hold only tensors and plain python
-        types, so the file stays loadable with ``torch.load(weights_only=True)``.
+        ``target=True`` exports the Polyak-averaged target actor instead of the online one: an
+        exponential moving average of the policy, often steadier. ``extra`` must hold only
+        tensors and plain python types, so the file loads with ``torch.load(weights_only=True)``.
         """
+        actor = self.actor_target if target else self.actor
         payload = {
             "format": POLICY_FORMAT,
             "spec": self.actor_spec(),
-            "state_dict": {k: v.detach().cpu().clone() for k, v in self.actor.state_dict().items()},
+            "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
             "extra": extra or {},
         }
         path = os.fspath(path)
