@@ -195,7 +195,12 @@ class MetricsLog:
 
 # ----------------------------------------------------------------------------------- trainer
 def make_env_fn(env_cfg: EnvConfig):
+    parent = os.getpid()
+
     def fn():
+        if os.getpid() != parent:  # a worker: Ctrl-C / SIGTERM to the group is the trainer's to handle
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         return FlightEnv(config=env_cfg)
 
     return fn
