@@ -197,15 +197,15 @@ class Simulator:
                 self.set(name, value)
         self._set_ic(ic)
         fdm.run_ic()
-        if hold_down:  # issue 6
-            self._zero_ic_wind()
+        self._zero_ic_wind()
         self.time = 0.0
         return self.state()
 
     def _zero_ic_wind(self) -> None:
         """run_ic() sets the wind from the initial condition, which carries a history-dependent
-        round-off wind (~1e-16 ft/s) from the velocity conversions; FGRotor's hub-velocity
-        direction resolves it, so clear it for bitwise-reproducible helicopter episodes (issue 6)."""
+        round-off wind (~1e-16 ft/s) from the velocity conversions; it reaches the air-relative
+        forces (rotor inflow, drag), so clear it: episodes are then bitwise reproducible
+        whatever the env flew before."""
         self.set_wind(np.zeros(3), np.zeros(3))
 
     def _set_ic(self, ic: InitialState) -> None:

@@ -28,9 +28,12 @@ def _actions(n, seed):
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_same_seed_same_actions_bitwise_identical(env_id):
     env_a, env_b = gym.make(env_id), gym.make(env_id)
-    env_b.reset(seed=123)  # a different history must not matter
-    for _ in range(30):
-        env_b.step(env_b.action_space.sample())
+    env_b.reset(seed=123)  # a different history (episodes, crashes, resets) must not matter
+    env_b.action_space.seed(0)
+    for _ in range(300):
+        _, _, term, trunc, _ = env_b.step(env_b.action_space.sample())
+        if term or trunc:
+            env_b.reset()
     acts = _actions(60, 1)
     oa, _ = env_a.reset(seed=7)
     ob, _ = env_b.reset(seed=7)
