@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightrl import frames
+from flightrl.control.pid import position_loop
 
 
 @dataclass
@@ -80,12 +81,7 @@ class HeliController:
         env = (env or self.env).unwrapped
         g, m = self.gains, self.model
         st = env.state
-        t = env.step_index * env.dt - env.config.lead_in_s
-        ref = env.reference.sample(t + g.lead_s)
-        e_p = ref.pos[0] - st.pos
-        e_v = ref.vel[0] - st.vel
-        self.integral = np.clip(self.integral + e_p * env.dt, -g.i_limit, g.i_limit)
-        f = ref.acc[0] + g.kp * e_p + g.kd * e_v + g.ki * self.integral + np.array([0.0, 0.0, m.g])
+        ref, self.integral, f = position_loop(env, g, self.integral, m.g)
         r_ref = frames.quat_to_rotmat(ref.quat[0])
         w_ref = ref.rates[0]
         rot = st.rot

@@ -46,9 +46,10 @@ class PIDController:
         if not hasattr(spec, "physics"):
             raise ValueError(f"the PID baseline has no model of aircraft {spec.name!r}")
         self.phys = spec.physics(self.env.sim)
-        l, k = self.phys["arm"], self.phys["yaw_ratio"]
+        arm, k = self.phys["arm"], self.phys["yaw_ratio"]
         # [T, tau_x, tau_y, tau_z] = M @ rotor thrusts; rotors FR, RL, FL, RR (FR and RL spin CCW).
-        mix = np.array([[1, 1, 1, 1], [-l, l, l, -l], [-l, l, -l, l], [-k, -k, k, k]], float)
+        mix = np.array([[1, 1, 1, 1], [-arm, arm, arm, -arm], [-arm, arm, -arm, arm],
+                        [-k, -k, k, k]], float)
         self.unmix = np.linalg.inv(mix)
         self.reset()
 
@@ -62,13 +63,7 @@ class PIDController:
         env = (env or self.env).unwrapped
         g, p = self.gains, self.phys
         st = env.state
-        t = env.step_index * env.dt - env.config.lead_in_s
-        ref = env.reference.sample(t + g.lead_s)
-        e_p = ref.pos[0] - st.pos
-        e_v = ref.vel[0] - st.vel
-        self.integral = np.clip(self.integral + e_p * env.dt, -g.i_limit, g.i_limit)
-        a_cmd = ref.acc[0] + g.kp * e_p + g.kd * e_v + g.ki * self.integral
-        f = a_cmd + np.array([0.0, 0.0, p["g"]])
+        ref, self.integral, f = position_loop(env, g, self.integral, p["g"])
         # Limit the tilt: keep the vertical part, scale the horizontal part.
         max_h = f[2] * np.tan(np.deg2rad(g.max_tilt_deg)) if f[2] > 0 else 0.0
         h = np.linalg.norm(f[:2])
@@ -96,6 +91,20 @@ class PIDController:
         up, down = np.asarray(env._span_up), np.asarray(env._span_down)
         action = np.where(speed >= hover, (speed - hover) / up, (speed - hover) / down)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+def position_loop(env, gains, integral: np.ndarray, g: float):
+    """The outer loop both baselines share. Returns the reference `gains.lead_s` ahead of now,
+    the updated (clamped) position-error integral, and the demanded specific force
+    f = a_ref + kp e_p + kd e_v + ki int(e_p) + g e_z in m/s^2, ENU."""
+    st = env.state
+    t = env.step_index * env.dt - env.config.lead_in_s
+    ref = env.reference.sample(t + gains.lead_s)
+    e_p = ref.pos[0] - st.pos
+    e_v = ref.vel[0] - st.vel
+    integral = np.clip(integral + e_p * env.dt, -gains.i_limit, gains.i_limit)
+    f = ref.acc[0] + gains.kp * e_p + gains.kd * e_v + gains.ki * integral + np.array([0.0, 0.0, g])
+    return ref, integral, f
 
 
 def _vee(m: np.ndarray) -> np.ndarray:
