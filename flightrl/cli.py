@@ -1,7 +1,7 @@
 """The `flightrl` command line: train | eval | fly | replay | manoeuvres | aircraft.
 
-Bad input (an unknown aircraft, manoeuvre, key or file) prints one line, `flightrl: error: ...`,
-and exits with code 2, without a traceback.
+Bad input (an unknown aircraft, manoeuvre, key or file) and OS errors (a full or read-only disk)
+print one line, `flightrl: error: ...`, and exit with code 2, without a traceback.
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, PermissionError, IsADirectoryError) as e:
+    except (ValueError, OSError) as e:  # OSError: missing file, read-only or full disk, ...
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         print(f"flightrl: error: {msg}", file=sys.stderr)
         return EXIT_USAGE

@@ -23,9 +23,12 @@ def load_toml(path: str | Path) -> dict:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            text = f.read().removeprefix(b"\xef\xbb\xbf").decode("utf-8")  # a BOM (Notepad) is fine
+        return tomllib.loads(text)
     except FileNotFoundError:
         raise FileNotFoundError(f"config file not found: {path}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML: {e}") from None
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import json
 import math
 import os
@@ -74,6 +75,7 @@ class TrainSettings:
         checks = [
             (self.algo in PRESETS, f"algo must be one of {sorted(PRESETS)}"),
             (self.steps > 0, "steps must be > 0"),
+            (self.seed >= 0, "seed must be >= 0"),
             (self.envs >= 1, "envs must be >= 1"),
             (self.buffer_size >= self.envs, "buffer_size must be >= envs"),
             (self.eval_every > 0 and self.checkpoint_every > 0 and self.log_every > 0,
@@ -144,21 +146,45 @@ def policy_env_settings(env: EnvConfig) -> dict:
 
 # ------------------------------------------------------------------------------------ files
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Temp file, fsync, rename. On failure (disk full, read-only) the temp file is removed,
+    `path` is untouched and the OSError names it."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise OSError(f"cannot write {path}: {e.strerror or e}") from None
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    # Serialised in memory first: torch.save into a file on a full disk fails with a cryptic
+    # RuntimeError ("unexpected pos") and leaves a half-written temp file.
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    _atomic_write_bytes(path, buf.getvalue())
+
+
+def _sweep_temp_files(*dirs: Path) -> None:
+    """Remove `*.tmp<pid>` files left by a killed process (never read: resume uses final names)."""
+    for d in dirs:
+        for p in d.glob("*.tmp[0-9]*"):
+            pid = p.name.rpartition(".tmp")[2]
+            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                p.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -171,23 +197,59 @@ def load_checkpoint(path: Path) -> dict:
         raise ValueError(f"{path}: corrupt or unreadable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a flightrl checkpoint")
+    missing = sorted(set(_CHECKPOINT_KEYS) - set(ckpt))
+    if missing:
+        raise ValueError(f"{path}: corrupt checkpoint (missing {', '.join(missing)})")
     return ckpt
+
+
+_CHECKPOINT_KEYS = ("step", "best", "episodes", "agent", "buffer_file", "buffer_capacity", "obs_layout")
 
 
 CHECKPOINT_FORMAT = "flightrl-checkpoint-v1"
 
 
+def _drop_torn_line(path: Path) -> None:
+    """Cut a file back to its last newline (a line cut short by a full disk is dropped)."""
+    with open(path, "rb+") as f:
+        end = f.seek(0, os.SEEK_END)
+        if end == 0:
+            return
+        f.seek(end - 1)
+        if f.read(1) == b"\n":
+            return
+        pos = end
+        while pos > 0:
+            start = max(0, pos - 65536)
+            f.seek(start)
+            i = f.read(pos - start).rfind(b"\n")
+            if i >= 0:
+                f.truncate(start + i + 1)
+                return
+            pos = start
+        f.truncate(0)
+
+
 class MetricsLog:
-    """Append-only metrics.jsonl; each line is flushed and fsynced so a kill loses nothing."""
+    """Append-only metrics.jsonl; each line is written and flushed whole, so a kill loses nothing.
+
+    A torn last line (a write cut short by a full disk) is dropped when the log is reopened, so
+    every line of a file no process is writing parses. After a resume, a "resume" row marks where
+    the steps restart (rows just before it, past its step, are from steps lost with the kill)."""
 
     def __init__(self, path: Path):
         self.path = path
+        if path.is_file():
+            _drop_torn_line(path)
         self.f = open(path, "a", buffering=1)
 
     def write(self, kind: str, step: int, **values) -> None:
         row = {"kind": kind, "step": step, "time": round(time.time(), 3), **values}
-        self.f.write(json.dumps(row, default=float) + "\n")
-        self.f.flush()
+        try:
+            self.f.write(json.dumps(row, default=float) + "\n")
+            self.f.flush()
+        except OSError as e:
+            raise OSError(f"cannot write {self.path}: {e.strerror or e}") from None
 
     def close(self) -> None:
         self.f.close()
@@ -204,6 +266,17 @@ def make_env_fn(env_cfg: EnvConfig):
         return FlightEnv(config=env_cfg)
 
     return fn
+
+
+class _SyncVectorEnv(gym.vector.SyncVectorEnv):
+    """SyncVectorEnv (envs = 1) with the step_async / step_wait pair the training loop uses:
+    gymnasium 1.x has them only on AsyncVectorEnv (`--envs 1` died with an AttributeError)."""
+
+    def step_async(self, actions) -> None:
+        self._pending = actions
+
+    def step_wait(self):
+        return self.step(self._pending)
 
 
 class Trainer:
@@ -229,20 +302,27 @@ class Trainer:
             probe.unlink()
         except OSError as e:
             raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
+        _sweep_temp_files(self.run_dir, self.ckpt_dir)
         if not self.resume:
             _atomic_write_bytes(self.run_dir / "config.toml", to_toml(self.cfg).encode() + b"\n")
 
     def run(self) -> dict:
         cfg, t = self.cfg, self.cfg.train
         torch.set_num_threads(t.torch_threads)
-        self._prepare_dir()
         probe = FlightEnv(config=cfg.env)
         obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
         self.obs_layout = [list(x) for x in probe.obs_layout]
         probe.close()
+        if t.eval_manoeuvre:  # a bad spec fails now, not at the first evaluation
+            from flightrl.manoeuvres import make
+
+            make(t.eval_manoeuvre)
         agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed)
         ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
         capacity = ckpt["buffer_capacity"] if ckpt else min(t.buffer_size, max(t.steps, t.envs))
+        if cfg.agent.batch_size > capacity:
+            raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) must be <= the replay buffer "
+                             f"capacity ({capacity}, train.buffer_size or train.steps)")
         buffer = agent.make_buffer(capacity, n_envs=t.envs)
         if t.prefill and not self.resume:  # --- prefill (flightrl.replay) ---
             from flightrl.replay import prefill_buffer
@@ -253,7 +333,10 @@ class Trainer:
         if ckpt:
             step, best, episodes = self._restore(ckpt, agent, buffer)
         self.agent, self.buffer = agent, buffer
+        self._prepare_dir()  # after every check above: a refused config leaves no run directory
         mlog = MetricsLog(self.run_dir / "metrics.jsonl")
+        if ckpt:
+            mlog.write("resume", step)
         if self.rerun != "off":
             from flightrl.viz.rerun import RerunSink
 
@@ -265,7 +348,7 @@ class Trainer:
         envs = gym.vector.AsyncVectorEnv(
             [make_env_fn(cfg.env) for _ in range(t.envs)],
             autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, context="fork" if os.name != "nt" else None,
-        ) if t.envs > 1 else gym.vector.SyncVectorEnv(
+        ) if t.envs > 1 else _SyncVectorEnv(
             [make_env_fn(cfg.env)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         self._apply_curriculum(envs, step)
         # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.

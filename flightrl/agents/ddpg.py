@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -533,8 +534,16 @@ class DDPG:
         }
         path = os.fspath(path)
         tmp = f"{path}.tmp{os.getpid()}"
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
+        buf = io.BytesIO()  # in memory first: torch.save on a full disk fails cryptically
+        torch.save(payload, buf)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(buf.getvalue())
+            os.replace(tmp, path)
+        except OSError as e:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise OSError(f"cannot write {path}: {e.strerror or e}") from None
 
 
 @torch.no_grad()
@@ -572,7 +581,18 @@ def load_policy(path: str | os.PathLike, device: str = "cpu") -> Policy:
         raise ValueError(f"{os.fspath(path)}: cannot load policy: {e}") from e
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise ValueError(f"{os.fspath(path)}: not a flightrl policy file")
-    spec = payload["spec"]
-    actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"])
-    actor.load_state_dict(payload["state_dict"])
+    try:
+        spec = payload["spec"]
+        # The layer sizes must match the stored weights before anything is allocated, so an
+        # edited spec (obs_dim = 10**9) cannot make us allocate gigabytes.
+        sizes = (spec["obs_dim"], *spec["hidden"], spec["act_dim"])
+        n_params = sum((int(a) + 1) * int(b) for a, b in zip(sizes[:-1], sizes[1:], strict=False))
+        stored = sum(v.numel() for v in payload["state_dict"].values())
+        if n_params != stored or min(int(x) for x in sizes) < 1:
+            raise ValueError(f"spec {spec!r} does not match the {stored} stored weights")
+        actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"])
+        actor.load_state_dict(payload["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:  # a malformed or edited file
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ValueError(f"{os.fspath(path)}: malformed policy file ({type(e).__name__}: {msg})") from None
     return Policy(actor.to(device), spec, payload.get("extra"), device)

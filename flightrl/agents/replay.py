@@ -109,6 +109,18 @@ class SumTree:
         return i - self.size
 
 
+def _available_memory() -> int | None:
+    """Bytes of memory available to allocate now (Linux MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def _zeros(shape: tuple[int, ...], dtype: type) -> np.ndarray:
     """np.zeros that touches every page now, so memory use is paid at start, not mid-run."""
     a = np.empty(shape, dtype=dtype)
@@ -164,6 +176,13 @@ class ReplayBuffer:
         self.alpha, self.beta0, self.beta_steps, self.eps = alpha, beta0, beta_steps, eps
         self.device = torch.device(device)
 
+        need = self.capacity * (4 * (2 * self.obs_dim + self.act_dim + 2) + 2 + (64 if prioritized else 0))
+        have = _available_memory()
+        if have is not None and need > have:  # _zeros touches every page: this would be an OOM kill
+            raise ValueError(
+                f"a replay buffer of {self.capacity:,} transitions needs {need / 2**30:.1f} GiB, more "
+                f"than the {have / 2**30:.1f} GiB of memory available: lower the capacity (buffer_size)"
+            )
         shape = (self.rows, n_envs)
         self.obs = _zeros((*shape, obs_dim), np.float32)
         self.action = _zeros((*shape, act_dim), np.float32)
@@ -373,6 +392,8 @@ class ReplayBuffer:
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, path)
+        except OSError as e:  # disk full / read-only: name the file (numpy's error does not)
+            raise OSError(f"cannot write {path}: {e.strerror or e}") from None
         finally:
             if os.path.exists(tmp):
                 os.remove(tmp)

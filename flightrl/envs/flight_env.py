@@ -18,8 +18,8 @@ the observation has 43 elements.
 Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
 range (`AircraftSpec.control_low/high`) times `action_scale`, linear on each side of hover, so the
 whole range stays reachable (at action_scale 1) even when hover is not mid-range. Values outside
-[-1, 1] are clipped. NaN, inf or a wrong shape raises `ValueError`; a list or any real dtype is
-converted to float64.
+[-1, 1] are clipped. NaN, inf, a wrong shape or a non-real dtype (strings, complex, datetimes,
+objects) raises `ValueError`; a list, tuple or any bool/int/float array is converted to float64.
 
 Reward per step: `alive - min(tracking, cost_cap) - effort` with the quadratic costs in
 `info["reward_terms"]`: tracking = w_pos |e_p|^2 + w_vel |e_v|^2 + w_att (1 - <q, q_ref>^2) +
@@ -49,6 +49,8 @@ from flightrl.wind import make_wind
 
 
 OBS_BOUND = 100.0  # observation elements are clipped to +-this (rotation entries to +-1)
+MAX_SUBSTEPS = 1000  # sim steps per agent step
+MAX_EPISODE_STEPS = 1_000_000  # agent steps per episode (the reference table is ~0.5 kB a step)
 
 
 @dataclass
@@ -68,6 +70,18 @@ class RewardWeights:
     # the cap at `alive`, tracking badly still beats crashing.
     cost_cap: float = math.inf
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "cost_cap":
+                ok, want = v > 0, "> 0 (inf = no cap)"
+            elif f.name == "alive":
+                ok, want = math.isfinite(v), "finite"
+            else:  # a negative cost weight would reward the error it should punish
+                ok, want = math.isfinite(v) and v >= 0, "finite and >= 0"
+            if not ok:
+                raise ValueError(f"reward.{f.name} must be {want}, got {v}")
+
 
 @dataclass
 class InitRanges:
@@ -80,6 +94,12 @@ class InitRanges:
     att: float = 10.0
     vel: float = 0.2
     rates: float = 0.2
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0) or (f.name == "att" and v > 180):
+                raise ValueError(f"init.{f.name} must be a bound >= 0{' and <= 180 deg' if f.name == 'att' else ''}, got {v}")
 
 
 @dataclass
@@ -102,9 +122,16 @@ class EnvConfig:
     init: InitRanges = field(default_factory=InitRanges)
 
     def validate(self) -> None:
+        for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale"):
+            v = getattr(self, key)
+            if v is not None and not math.isfinite(v):
+                raise ValueError(f"{key} must be finite, got {v}")
         if not (self.agent_hz > 0 and self.sim_hz > 0):
             raise ValueError(f"agent_hz and sim_hz must be positive, got {self.agent_hz}, {self.sim_hz}")
         ratio = self.sim_hz / self.agent_hz
+        if ratio > MAX_SUBSTEPS:  # one agent step would take minutes of physics
+            raise ValueError(f"sim_hz / agent_hz ({ratio:g}) must be at most {MAX_SUBSTEPS} sim steps "
+                             "per agent step")
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
                 f"sim_hz ({self.sim_hz:g}) must be a whole multiple of agent_hz ({self.agent_hz:g})"
@@ -113,13 +140,18 @@ class EnvConfig:
             raise ValueError(f"sim_hz must be at least 200 Hz for stable rotor dynamics, got {self.sim_hz:g}")
         if self.lookahead < 1 or self.lookahead_s <= 0:
             raise ValueError("lookahead must be >= 1 and lookahead_s > 0")
-        if self.episode_s is not None and self.episode_s <= 0:
+        if self.lookahead > 100 or self.lookahead_s > 60:
+            raise ValueError(f"lookahead must be <= 100 points and lookahead_s <= 60 s, got "
+                             f"{self.lookahead}, {self.lookahead_s:g}")
+        if self.origin_agl is not None and self.origin_agl < 0:
+            raise ValueError(f"origin_agl must be >= 0 (m above the ground), got {self.origin_agl}")
+        if self.episode_s is not None and not self.episode_s > 0:
             raise ValueError(f"episode_s must be positive, got {self.episode_s}")
-        if self.lead_in_s < 0:
+        if not self.lead_in_s >= 0:
             raise ValueError(f"lead_in_s must be >= 0, got {self.lead_in_s}")
         if not 0.0 < self.action_scale <= 1.0:
             raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale}")
-        if self.max_pos_error <= 0:
+        if not self.max_pos_error > 0:  # inf: never; nan would silently mean never too
             raise ValueError(f"max_pos_error must be positive, got {self.max_pos_error}")
 
 
@@ -173,11 +205,19 @@ class FlightEnv(gym.Env):
         self.dt = 1.0 / cfg.agent_hz
         a.prepare(self.sim)  # one-off start-up (e.g. the AH-1S lift-off); issue 6
         self.hover = a.hover_command(self.sim)
+        low, high = np.asarray(a.control_low), np.asarray(a.control_high)
+        if not np.all((low <= self.hover) & (self.hover <= high)):  # e.g. far too high up to hover
+            raise ValueError(f"{a.name} cannot hover here (origin_agl {self.sim.origin_agl:g} m): "
+                             f"hover command {np.round(self.hover, 3).tolist()} is outside its "
+                             f"control range {list(a.control_low)}..{list(a.control_high)}")
         self._control_nodes = [self.sim.node(p) for p in a.control_props]
         self._rpm_nodes = [self.sim.node(p) for p in a.rpm_props] if a.rotor_obs else []
         self.n_act = a.n_controls
         self.stride = max(1, int(round(cfg.lookahead_s / cfg.lookahead / self.dt)))
         duration = cfg.episode_s if cfg.episode_s is not None else cfg.lead_in_s + self.reference.duration
+        if not duration * cfg.agent_hz <= MAX_EPISODE_STEPS:  # the reference is tabulated per step
+            raise ValueError(f"an episode of {duration:g} s at {cfg.agent_hz:g} Hz is more than "
+                             f"{MAX_EPISODE_STEPS:,} agent steps: shorten episode_s or the reference")
         self.max_steps = max(1, int(round(duration / self.dt)))
         self.obs_layout = self._layout()
         n_obs = self.obs_layout[-1][2]
@@ -303,16 +343,20 @@ class FlightEnv(gym.Env):
     def _check_action(self, action) -> list[float]:
         """Validated, clipped action as a list of floats (the fast path avoids numpy calls)."""
         if type(action) is not np.ndarray or action.dtype.kind != "f":
-            try:
-                action = np.asarray(action, dtype=np.float64)
-            except (TypeError, ValueError):
+            try:  # bool, int and float only: no strings, complex, datetimes or objects
+                arr = np.asarray(action)
+            except (TypeError, ValueError, RuntimeError):  # RuntimeError: a tensor needing grad
+                arr = None
+            if arr is None or arr.dtype.kind not in "biuf":
                 raise ValueError(
-                    f"action must be a real array of shape ({self.n_act},), got {action!r}"
+                    f"action must be a real array of shape ({self.n_act},), got "
+                    f"{' '.join(repr(action).split())[:120]}"  # one line, however big
                 ) from None
+            action = arr.astype(np.float64)
         if action.shape != (self.n_act,):
             raise ValueError(f"action must have shape ({self.n_act},), got shape {action.shape}")
         a = action.tolist()
-        if not math.isfinite(sum(a)):
+        if not math.isfinite(sum(a)) and not all(map(math.isfinite, a)):  # 1e308 + 1e308 is inf
             raise ValueError(f"action must be finite, got {a}")
         return [-1.0 if x < -1.0 else (1.0 if x > 1.0 else x) for x in a]
 

@@ -222,6 +222,7 @@ class RerunSink:
         self._episodes.clear()
         self.flush()
         self._closer.shutdown(wait=True)
+        _drop_finished_streams()
         if self._host is not None:
             self._guard("close", self._host.disconnect)
             self._host = None
@@ -265,6 +266,7 @@ class RerunSink:
                 "until it is back (warned once)",
             )
             return
+        _drop_finished_streams()
         rec = rr.RecordingStream(
             self.application_id, recording_id=recording_id(name, self.application_id),
             send_properties=False,
@@ -278,7 +280,7 @@ class RerunSink:
                                        dir=self.directory)
             os.close(fd)
             ep.tmp = Path(tmp)
-            rec.save(ep.tmp, default_blueprint=bp)
+            _attach(rec, bp, path=ep.tmp)
         else:
             # Connecting can block for seconds if the server is going away; the stream buffers
             # what we log meanwhile and hands it to the gRPC sink once connected.
@@ -327,7 +329,7 @@ class RerunSink:
     def _connect(self, rec: rr.RecordingStream, bp: rrb.Blueprint) -> None:
         """Worker thread: attach the gRPC sink."""
         try:
-            rec.connect_grpc(self.url, default_blueprint=bp)
+            _attach(rec, bp, url=self.url)
         except Exception as e:  # noqa: BLE001 - reported from the caller's thread
             self._failures.append(f"Rerun {self.mode} could not connect to {self.url}: {e} "
                                   "(warned once)")
@@ -823,6 +825,48 @@ def _circle(center: Any, radius: float, normal: str, n: int = 24) -> np.ndarray:
 def _safe_filename(name: str) -> str:
     safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
     return safe or "episode"
+
+
+def _drop_finished_streams() -> None:
+    """Free the RecordingStreams nothing references any more.
+
+    A stream made from Python is only disconnected when dropped, never freed (rerun-io/rerun
+    #2116): each kept two threads and ~1.5 MB, for the life of the process -- one per episode
+    (a 20k-step soak of recorded episodes grew 6 -> 674 threads). Rerun's own sweep frees them."""
+    cleanup = getattr(rr.bindings, "flush_and_cleanup_orphaned_recordings", None)
+    if cleanup is not None:
+        cleanup()
+
+
+def _attach(rec: rr.RecordingStream, bp: rrb.Blueprint, *, path: Path | None = None,
+            url: str | None = None) -> None:
+    """`rec.save(path, default_blueprint=bp)` or `rec.connect_grpc(url, default_blueprint=bp)`.
+
+    Rerun's own calls put the blueprint in a helper stream with a memory sink that is never
+    freed (see _drop_finished_streams). This makes that stream the same way (rerun 0.41) and
+    disconnects it once the blueprint is handed over, so the sweep can free it."""
+    b = rr.bindings
+    try:
+        bs = rr.RecordingStream._from_native(b.new_blueprint(
+            application_id=rec.get_application_id(), make_default=False,
+            make_thread_default=False, default_enabled=True))
+        bs.set_time("blueprint", sequence=0)
+        bp.to_blueprint()._log_to_stream(bs)
+        storage = bs.memory_recording().storage
+    except AttributeError:  # another rerun version: its public calls (which leak)
+        if path is not None:
+            rec.save(path, default_blueprint=bp)
+        else:
+            rec.connect_grpc(url, default_blueprint=bp)
+        return
+    try:
+        if path is not None:
+            b.save(path=str(path), default_blueprint=storage, recording=rec.to_native(),
+                   write_footer=True)
+        else:
+            b.connect_grpc(url=url, default_blueprint=storage, recording=rec.to_native())
+    finally:
+        bs.disconnect()
 
 
 def _parse_grpc_url(url: str) -> tuple[str, int]:
