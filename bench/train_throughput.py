@@ -37,7 +37,7 @@ def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int) -> float
                       "checkpoint_every": 10**9, "log_every": 500, "save_buffer": False,
                       "logdir": tmp, "run": "bench"},
             "agent": {"hidden": hidden, "batch_size": 256, "learning_starts": starts,
-                      "gradient_steps": 1.0},
+                      "gradient_steps": 1.0, "critic_layer_norm": False},  # SB3 has no LN
         }, base=merge(DEFAULT_CONFIG, {}))
         Trainer(cfg, Path(tmp) / "bench", progress=False).run()
         rows = [json.loads(x) for x in (Path(tmp) / "bench" / "metrics.jsonl").read_text().splitlines()]
@@ -54,12 +54,16 @@ def sb3_sps(steps: int, starts: int, hidden: list[int], seed: int) -> float:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    import flightrl  # noqa: F401  (registers the ids)
     from flightrl.train import DEFAULT_CONFIG
 
     env_kwargs = {"action_scale": DEFAULT_CONFIG.env.action_scale}
-    venv = make_vec_env(lambda: gym.make("flightrl/QuadHover-v0", **env_kwargs), n_envs=2,
-                        seed=seed, vec_env_cls=SubprocVecEnv)
+
+    def make():
+        import flightrl  # noqa: F401  (registers the ids in the worker process)
+
+        return gym.make("flightrl/QuadHover-v0", **env_kwargs)
+
+    venv = make_vec_env(make, n_envs=2, seed=seed, vec_env_cls=SubprocVecEnv)
 
     class Stamp(BaseCallback):
         def __init__(self):
