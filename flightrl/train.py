@@ -113,8 +113,9 @@ DEFAULT_CONFIG = TrainConfig(
     ),
     # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
     # blurs the critic so much that the policy never gets precise.
-    agent=DDPGConfig(hidden=(64, 64), batch_size=256, actor_lr=3e-4, critic_lr=1e-3,
-                     gamma=0.99, tau=0.005, learning_starts=5_000, loss="huber",
+    # Layer norm in the critics keeps the policy from collapsing between evaluations.
+    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, batch_size=256, actor_lr=3e-4,
+                     critic_lr=1e-3, gamma=0.99, tau=0.005, learning_starts=5_000, loss="huber",
                      target_noise=0.05, target_noise_clip=0.1,
                      sigma_init=0.1, sigma_final=0.02, sigma_schedule="linear",
                      sigma_steps=100_000),
