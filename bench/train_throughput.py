@@ -134,7 +134,7 @@ def main() -> None:
         theirs.append(sb3_sps(args.steps, args.learning_starts, args.hidden, r))
         print(f"repeat {r}: flightrl {ours[-1]:.0f} steps/s, sb3 {theirs[-1]:.0f} steps/s", file=sys.stderr)
     upd = update_ms(args.hidden)
-    ratios = [a / b for a, b in zip(ours, theirs)]
+    ratios = [a / b for a, b in zip(ours, theirs, strict=True)]
     res = {
         "command": "python " + " ".join(sys.argv), "hidden": args.hidden, "steps": args.steps,
         "learning_starts": args.learning_starts, "flightrl_sps": ours, "sb3_sps": theirs,

@@ -47,7 +47,6 @@ from flightrl.manoeuvres import Reference
 from flightrl.sim import InitialState, Simulator
 from flightrl.wind import make_wind
 
-
 OBS_BOUND = 100.0  # observation elements are clipped to +-this (rotation entries to +-1)
 MAX_SUBSTEPS = 1000  # sim steps per agent step
 MAX_EPISODE_STEPS = 1_000_000  # agent steps per episode (the reference table is ~0.5 kB a step)
@@ -302,7 +301,7 @@ class FlightEnv(gym.Env):
             ic = options["initial_state"]
         self.initial_state = ic
         self.wind.reset(np.random.default_rng(rng.integers(2**63)))
-        hover_controls = dict(zip(self.spec_aircraft.control_props, self.hover.tolist()))
+        hover_controls = dict(zip(self.spec_aircraft.control_props, self.hover.tolist(), strict=True))
         self.state = self.spec_aircraft.reset(self.sim, ic, hover_controls)  # spin-up; issue 6
         self.step_index = 0
         self.prev_action = np.zeros(self.n_act)
@@ -313,7 +312,7 @@ class FlightEnv(gym.Env):
     def step(self, action):
         a = self._check_action(action)
         hover, up, down = self._hover_list, self._span_up, self._span_down
-        for node, ai, h, su, sd in zip(self._control_nodes, a, hover, up, down):
+        for node, ai, h, su, sd in zip(self._control_nodes, a, hover, up, down, strict=True):
             node.set_double_value(h + ai * (su if ai >= 0.0 else sd))
         self.sim.step(self.substeps)
         self.step_index += 1
@@ -408,7 +407,7 @@ class FlightEnv(gym.Env):
             "att": 0.75 - 0.25 * (yl[k2][0] + yl[k2 + 1][1] + yl[k2 + 2][2]),
             "rate": e_w[0] * e_w[0] + e_w[1] * e_w[1] + e_w[2] * e_w[2],
             "action": sum(a * a for a in action),
-            "smooth": sum((a - b) * (a - b) for a, b in zip(action, prev)),
+            "smooth": sum((a - b) * (a - b) for a, b in zip(action, prev, strict=True)),
         }
         return o, terms
 
