@@ -163,6 +163,27 @@ def test_quick_soak_every_registered_env_id(env_id):
     record("soak-quick", env_id=env_id, **total)
 
 
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_a_nan_blow_up_terminates_and_the_next_reset_is_as_good_as_new(env_id):
+    """The soaks never reach a NaN state (the rate/speed/position bounds end episodes first),
+    so force one: a NaN command slipped past validation poisons JSBSim. The step must end as
+    terminated "nan" with an all-zero observation, and reset() must give exactly the states a
+    fresh env gives (nothing of the NaN history survives)."""
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    env._check_action = lambda a: [math.nan] * env.n_act
+    obs, r, term, trunc, info = env.step(np.zeros(env.n_act))
+    assert term and not trunc and info["termination"] == "nan"
+    assert not np.any(obs) and math.isfinite(r)
+    del env._check_action
+    fresh = gym.make(env_id).unwrapped
+    acts = np.random.default_rng(3).uniform(-0.3, 0.3, (20, env.n_act))
+    for e in (env, fresh):
+        e.reset(seed=1)
+        e.trace = [e.step(a)[0].tobytes() for a in acts]
+    assert env.trace == fresh.trace and env.state.fault == ""
+
+
 @pytest.mark.slow
 def test_soak_200k_adversarial_steps_over_every_env_and_violent_manoeuvre():
     ids = sorted(ENV_IDS)
@@ -350,6 +371,8 @@ def test_five_random_sigkills_including_mid_checkpoint_write(tmp_path):
             time.sleep(rng.uniform(0.5, 3.0))  # imports, env workers, restore
         else:
             _wait(_logged_since(run, offset, 1), proc)
+            if not kills:  # before the first checkpoint there is nothing to resume (see below)
+                _wait((ckpt_dir / "last.pt").exists, proc)
             if aim == "train":
                 time.sleep(rng.uniform(0.0, 3.0))
             else:  # poll hard for a checkpoint being written
@@ -368,7 +391,7 @@ def test_five_random_sigkills_including_mid_checkpoint_write(tmp_path):
         kills += 1
         killed.add(proc.pid)
         ckpt, temps = check_run_dir(run, killed)
-        mid_write += bool(temps)
+        mid_write += any(int(TMP_NAME.match(t.name).group(1)) == proc.pid for t in temps)
         # Steps the killed process logged past the last complete checkpoint: the loss.
         seg = [r["step"] for r in rows(run)[offset:] if r["kind"] == "train"]
         lost.append(max(seg, default=ckpt["step"]) - ckpt["step"])
@@ -388,7 +411,7 @@ def test_five_random_sigkills_including_mid_checkpoint_write(tmp_path):
     # One per resumed process (the one killed during start-up may not have got that far).
     assert len(resumed_at) >= kills - 1 and resumed_at[-1] == prev_step
     assert mid_write >= 1, "no kill landed mid-checkpoint-write (timing): rerun"
-    record("sigkill", kills=kills, survived=kills, mid_checkpoint_write=mid_write,
+    record("sigkill", kills=kills, survived=kills, aims=plan, mid_checkpoint_write=mid_write,
            lost_steps=lost, checkpoint_every=ckpt_every, resumed_at=resumed_at)
 
 
@@ -737,15 +760,19 @@ def test_csv_that_would_be_too_long_an_episode_is_refused(tmp_path):
 
 
 CSV_10M = r'''
-import json, resource, sys, time
+import json, sys, time
 from flightrl.manoeuvres import load_csv
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+def peak_kb():  # VmHWM restarts at exec (ru_maxrss would carry pytest's peak over the fork)
+    return int(next(ln for ln in open("/proc/self/status") if ln.startswith("VmHWM")).split()[1])
+
+base = peak_kb()
 t0 = time.perf_counter()
 try:
     load_csv(sys.argv[1]); msg = "loaded"
 except ValueError as e:
     msg = str(e)
-print(json.dumps([msg, time.perf_counter() - t0, base, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]))
+print(json.dumps([msg, time.perf_counter() - t0, base, peak_kb()]))
 '''
 
 
@@ -898,7 +925,7 @@ def _truncated(path: Path, frac: float) -> None:
     path.write_bytes(data[: int(len(data) * frac)])
 
 
-CKPT_DAMAGE = ["empty", "trunc-10%", "trunc-50%", "trunc-90%", "trunc-last-byte", "bitflip",
+CKPT_DAMAGE = ["deleted", "empty", "trunc-10%", "trunc-50%", "trunc-90%", "trunc-last-byte", "bitflip",
                "policy-not-checkpoint", "missing-keys"]
 
 
@@ -906,7 +933,9 @@ CKPT_DAMAGE = ["empty", "trunc-10%", "trunc-50%", "trunc-90%", "trunc-last-byte"
 def test_damaged_checkpoint_is_refused_naming_the_file(tiny_run, tmp_path, damage):
     run = copy_run(tiny_run, tmp_path / "run")
     last = run / "checkpoints" / "last.pt"
-    if damage == "empty":
+    if damage == "deleted":  # killed before its first checkpoint: nothing to resume from
+        last.unlink()
+    elif damage == "empty":
         last.write_bytes(b"")
     elif damage.startswith("trunc"):
         _truncated(last, {"trunc-10%": 0.1, "trunc-50%": 0.5, "trunc-90%": 0.9,
@@ -923,7 +952,8 @@ def test_damaged_checkpoint_is_refused_naming_the_file(tiny_run, tmp_path, damag
         del ckpt["buffer_capacity"], ckpt["obs_layout"]
         torch.save(ckpt, last)
     line = _resume_error(run)
-    assert str(last) in line and ("corrupt" in line or "not a flightrl checkpoint" in line), line
+    assert str(last) in line, line
+    assert any(w in line for w in ("corrupt", "not a flightrl checkpoint", "no checkpoint at")), line
 
 
 @pytest.mark.parametrize("damage", ["truncated", "missing", "garbage"])
