@@ -1199,8 +1199,21 @@ SPEC_PIECES = st.sampled_from(
        "-inf", "1e-300", "10000000", "0x10", "tangent", "fixed", "x", "y", "z", "é", "\x00", ".csv"])
 
 
+_PARAM_KEYS = sorted({k for c in MANOEUVRES.values() for k in c.params()})
+_VALUES = st.one_of(
+    st.sampled_from(["0", "-0", "1", "-1", "3", "0.5", "1e3", "1e9", "1e309", "nan", "inf", "-inf",
+                     "1e-300", "tangent", "fixed", "x", "y", "z", "", " 2 ", "2,", "1_0", "é"]),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-10, 10**12).map(str))
+STRUCTURED_SPECS = st.tuples(
+    st.sampled_from(list(MANOEUVRES) + ["Figure_Eight", " circle ", "nope", ""]),
+    st.sampled_from([":", "", "::"]),
+    st.lists(st.tuples(st.sampled_from(_PARAM_KEYS + ["", "X"]), st.sampled_from(["=", "", "=="]),
+                       _VALUES).map("".join), max_size=4).map(",".join),
+).map("".join)
+
+
 @FUZZ
-@given(st.lists(SPEC_PIECES, max_size=12).map("".join))
+@given(st.one_of(STRUCTURED_SPECS, st.lists(SPEC_PIECES, max_size=12).map("".join)))
 def test_fuzz_manoeuvre_specs(spec):
     try:
         ref = make(spec)
