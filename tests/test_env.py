@@ -49,15 +49,19 @@ def test_same_seed_same_actions_bitwise_identical(env_id):
     assert o1.tobytes() != o2.tobytes()
 
 
-def test_random_and_extreme_actions_never_produce_nan():
-    env = gym.make("flightrl/QuadTrack-v0", manoeuvre="power-loop")
+@pytest.mark.parametrize("env_id,kwargs,total,block,min_crashes", [
+    ("flightrl/QuadTrack-v0", {"manoeuvre": "power-loop"}, 10_000, 500, 10),
+    ("flightrl/HeliTrack-v0", {}, 3000, 300, 5),
+])
+def test_random_and_extreme_actions_never_produce_nan(env_id, kwargs, total, block, min_crashes):
+    env = gym.make(env_id, **kwargs)
     rng = np.random.default_rng(0)
     modes = ["random", "bang", "max", "min", "flip-sign"]
     steps = crashes = 0
     reasons = set()
     obs, _ = env.reset(seed=0)
-    while steps < 10_000:
-        mode = modes[(steps // 500) % len(modes)]
+    while steps < total:
+        mode = modes[(steps // block) % len(modes)]
         a = {"random": rng.uniform(-1, 1, 4), "bang": rng.choice([-1.0, 1.0], 4),
              "max": np.ones(4), "min": -np.ones(4),
              "flip-sign": np.array([1.0, -1.0, 1.0, -1.0]) * (-1) ** steps}[mode] * 1.5
@@ -73,7 +77,7 @@ def test_random_and_extreme_actions_never_produce_nan():
         if term or trunc:
             obs, _ = env.reset()
             assert np.all(np.isfinite(obs)) and env.unwrapped.state.fault == ""
-    assert crashes > 10
+    assert crashes > min_crashes
     assert reasons <= {"ground contact", "extreme body rate", "extreme speed", "nan",
                        "position error beyond bound"}
 

@@ -160,35 +160,6 @@ def test_heli_bad_actions_raise_value_error(bad):
         env.step(bad)
 
 
-def test_heli_random_and_extreme_actions_never_produce_nan():
-    env = gym.make("flightrl/HeliTrack-v0").unwrapped
-    rng = np.random.default_rng(0)
-    modes = ["random", "bang", "max", "min", "flip-sign"]
-    steps = crashes = 0
-    reasons = set()
-    obs, _ = env.reset(seed=0)
-    while steps < 3000:
-        mode = modes[(steps // 300) % len(modes)]
-        a = {"random": rng.uniform(-1, 1, 4), "bang": rng.choice([-1.0, 1.0], 4),
-             "max": np.ones(4), "min": -np.ones(4),
-             "flip-sign": np.array([1.0, -1.0, 1.0, -1.0]) * (-1) ** steps}[mode] * 1.5
-        obs, r, term, trunc, info = env.step(a)
-        steps += 1
-        assert np.all(np.isfinite(obs)) and np.isfinite(r)
-        assert env.observation_space.contains(obs)
-        assert not (term and trunc)
-        if term:
-            assert info["termination"]
-            reasons.add(info["termination"])
-            crashes += 1
-        if term or trunc:
-            obs, _ = env.reset()
-            assert np.all(np.isfinite(obs)) and env.unwrapped.state.fault == ""
-    assert crashes > 5
-    assert reasons <= {"ground contact", "extreme body rate", "extreme speed", "nan",
-                       "position error beyond bound"}
-
-
 # ------------------------------------------------------------------------------------ AH-1S
 @pytest.fixture(scope="module")
 def ah1s_env():
