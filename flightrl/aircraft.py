@@ -195,7 +195,7 @@ class HelicopterSpec(AircraftSpec):
             sim._set_ic(InitialState(pos=np.array([0.0, 0.0, 100.0]),
                                      rates=np.zeros(3) if rates is None else rates,
                                      vel=np.zeros(3) if vel is None else vel))
-            sim.fdm.run_ic()
+            sim.run_ic()
 
     def _controls(self, u: np.ndarray) -> dict[str, float]:
         return {**dict(self.setup), **dict(zip(self.control_props, (float(x) for x in u), strict=True))}
@@ -370,7 +370,7 @@ class AH1SSpec(HelicopterSpec):
         fdm.reset_to_initial_conditions(0)
         sim.set_wind(np.zeros(3), np.zeros(3))
         sim._set_ic(InitialState(pos=np.array([0.0, 0.0, z_ground])))
-        fdm.run_ic()
+        sim.run_ic()
         for name, value in (*self.setup, ("propulsion/engine/groundeffect-scale-norm", 1.0)):
             sim.set(name, value)
         u = np.array([0.0, *held.hover[1:]])  # collective down, cyclic and pedals at trim

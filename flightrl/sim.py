@@ -180,12 +180,11 @@ class Simulator:
         self.set_wind(np.zeros(3), np.zeros(3))
         if controls and prespin_s > 0:
             self._set_ic(InitialState(pos=np.array([0.0, 0.0, 100.0])))
-            fdm.run_ic()
+            self.run_ic()
             for name, value in controls.items():
                 self.set(name, value)
             # --- hold-down prespin (helicopters, issue 6) ---
             if hold_down:
-                self._zero_ic_wind()
                 fdm["forces/hold-down"] = 1.0
             for _ in range(int(round(prespin_s * self.sim_hz))):
                 fdm.run()
@@ -196,16 +195,22 @@ class Simulator:
             for name, value in controls.items():
                 self.set(name, value)
         self._set_ic(ic)
-        fdm.run_ic()
-        self._zero_ic_wind()
+        self.run_ic()
         self.time = 0.0
         return self.state()
 
-    def _zero_ic_wind(self) -> None:
-        """run_ic() sets the wind from the initial condition, which carries a history-dependent
-        round-off wind (~1e-16 ft/s) from the velocity conversions; it reaches the air-relative
-        forces (rotor inflow, drag), so clear it: episodes are then bitwise reproducible
-        whatever the env flew before."""
+    def run_ic(self) -> None:
+        """JSBSim's run_ic() with the initial condition's wind cancelled.
+
+        JSBSim's initial condition stores airspeed and derives its wind as (air - ground)
+        velocity, so it carries a history-dependent round-off wind (~1e-16 ft/s) that run_ic()
+        applies while it computes the first forces and fills the integrators' derivative
+        history. A gust of exactly minus that wind makes the total exactly zero (x + -x == 0),
+        so episodes are bitwise reproducible whatever the env flew before."""
+        ic_wind = [self.get(f"ic/vw-{a}-fps") for a in ("north", "east", "down")]
+        for node, w in zip(self._gust_nodes, ic_wind, strict=True):
+            node.set_double_value(-w)
+        self.fdm.run_ic()
         self.set_wind(np.zeros(3), np.zeros(3))
 
     def _set_ic(self, ic: InitialState) -> None:

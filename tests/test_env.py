@@ -41,12 +41,41 @@ def test_same_seed_same_actions_bitwise_identical(env_id):
     for a in acts:
         ra = env_a.step(a)
         rb = env_b.step(a)
-        assert ra[0].tobytes() == rb[0].tobytes() and ra[1] == rb[1] and ra[2:4] == rb[2:4]
+        assert ra[0].tobytes() == rb[0].tobytes() and ra[1:] == rb[1:]  # info too, exactly
         if ra[2] or ra[3]:
             break
     o1, _ = env_a.reset(seed=8)
     o2, _ = env_b.reset(seed=9)
     assert o1.tobytes() != o2.tobytes()
+
+
+@pytest.mark.parametrize("env_id", ["flightrl/QuadHover-v0", "flightrl/HeliHover-v0"])
+def test_a_seeded_reset_forgets_any_history(env_id):
+    """JSBSim's initial condition carries a round-off wind that depends on every earlier reset;
+    it once made the air-relative state, and 1 in 20 rewards' last bit, depend on history."""
+    env = gym.make(env_id).unwrapped
+    fdm = env.sim.fdm
+    names = [line.split()[0] for line in fdm.query_property_catalog("").splitlines()
+             if line.strip() and not line.startswith(("ic/", "simulation/frame", "atmosphere/psiw"))]
+
+    def seeded_step():
+        env.reset(seed=123)
+        out = env.step(np.full(env.n_act, 0.1))
+        return out, np.array([fdm[n] for n in names])
+
+    first, first_props = seeded_step()
+    rng = np.random.default_rng(0)
+    for _ in range(8):  # different histories, each followed by the same seeded step
+        env.reset(seed=int(rng.integers(1000)))
+        for _ in range(int(rng.integers(1, 40))):
+            _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, env.n_act))
+            if term or trunc:
+                env.reset()
+        again, props = seeded_step()
+        assert again[0].tobytes() == first[0].tobytes() and again[1:] == first[1:]
+        changed = [n for n, x, y in zip(names, first_props, props, strict=True)
+                   if x.tobytes() != y.tobytes()]
+        assert not changed, f"history leaks into {changed[:5]}"
 
 
 @pytest.mark.parametrize("env_id,kwargs,total,block,min_crashes", [
