@@ -61,9 +61,17 @@ class PIDController:
 
     def act(self, env=None) -> np.ndarray:
         env = (env or self.env).unwrapped
+        ref, self.integral, f = position_loop(env, self.gains, self.integral, self.phys["g"])
+        return self.attitude_loop(env, f, frames.quat_to_rotmat(ref.quat[0]), ref.rates[0])
+
+    def attitude_loop(self, env, f: np.ndarray, r_ref: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+        """The inner loops: fly the demanded specific force `f` (m/s^2, ENU; modified in place by
+        the tilt limit) with the heading of `r_ref` (3x3, body -> ENU) and feed-forward body
+        rates `w_ref` (rad/s). Returns the env action (rotor-speed commands in [-1, 1]).
+        Used by the position loop above and by the discrete-control envs
+        (`flightrl.envs.discrete`), which demand thrust levels or velocities instead."""
         g, p = self.gains, self.phys
         st = env.state
-        ref, self.integral, f = position_loop(env, g, self.integral, p["g"])
         # Limit the tilt: keep the vertical part, scale the horizontal part.
         max_h = f[2] * np.tan(np.deg2rad(g.max_tilt_deg)) if f[2] > 0 else 0.0
         h = np.linalg.norm(f[:2])
@@ -71,7 +79,6 @@ class PIDController:
             f[:2] *= max_h / h
         if f[2] < 0.5:  # never command less than ~5% of weight upwards
             f[2] = 0.5
-        r_ref = frames.quat_to_rotmat(ref.quat[0])
         z_d = f / np.linalg.norm(f)
         x_c = r_ref[:, 0] - z_d * (r_ref[:, 0] @ z_d)  # reference heading, projected
         if np.linalg.norm(x_c) < 1e-6:
@@ -80,7 +87,7 @@ class PIDController:
         r_d = np.column_stack([x_c, np.cross(z_d, x_c), z_d])
         rot = st.rot
         e_r = 0.5 * _vee(r_d.T @ rot - rot.T @ r_d)
-        w_d = -g.k_att * e_r + ref.rates[0]
+        w_d = -g.k_att * e_r + w_ref
         j = p["inertia"]
         w = st.rates
         tau = j * g.k_rate * (w_d - w) + np.cross(w, j * w)
