@@ -84,13 +84,13 @@ class PIDController:
         if np.linalg.norm(x_c) < 1e-6:
             x_c = r_ref[:, 1]
         x_c /= np.linalg.norm(x_c)
-        r_d = np.column_stack([x_c, np.cross(z_d, x_c), z_d])
+        r_d = np.column_stack([x_c, _cross(z_d, x_c), z_d])
         rot = st.rot
         e_r = 0.5 * _vee(r_d.T @ rot - rot.T @ r_d)
         w_d = -g.k_att * e_r + w_ref
         j = p["inertia"]
         w = st.rates
-        tau = j * g.k_rate * (w_d - w) + np.cross(w, j * w)
+        tau = j * g.k_rate * (w_d - w) + _cross(w, j * w)
         thrust = p["mass"] * (f @ rot[:, 2])
         rotor = self.unmix @ np.array([thrust, *tau])
         speed = np.sqrt(np.clip(rotor, 0.0, p["max_thrust"]) / p["max_thrust"])
@@ -112,6 +112,11 @@ def position_loop(env, gains, integral: np.ndarray, g: float):
     integral = np.clip(integral + e_p * env.dt, -gains.i_limit, gains.i_limit)
     f = ref.acc[0] + gains.kp * e_p + gains.kd * e_v + gains.ki * integral + np.array([0.0, 0.0, g])
     return ref, integral, f
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors: the same arithmetic as np.cross, without its ~30 us of overhead."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _vee(m: np.ndarray) -> np.ndarray:
