@@ -472,58 +472,101 @@ def _open_sink(rerun: Any, out_dir: Path | None):
 
 
 # -------------------------------------------------------------------------------- evaluate
+def _entry_setup(agent: AgentSource, entry: SuiteEntry, aircraft: str,
+                 env_overrides: Mapping[str, Any], lead_in_s: float, init: dict[str, float]):
+    """(env, policy, agent info, reference, metric kind, metric options) for one entry."""
+    overrides = {**policy_env_settings(agent), **env_overrides, "init": init}
+    ref = make(entry.spec)
+    env = FlightEnv(aircraft=aircraft, reference=ref, wind=entry.wind, lead_in_s=lead_in_s,
+                    **overrides)
+    policy, info = make_agent(agent, env)
+    kind = entry.kind or kind_of(ref)
+    opts = metric_options(ref, kind, lead_in_s, env.wind.spec, entry.options)
+    return env, policy, info, ref, kind, opts
+
+
+def _entry_record(entry: SuiteEntry, ref: Reference, wind_spec: str, kind: str,
+                  opts: Mapping[str, Any], seeds: list[int]) -> dict[str, Any]:
+    return {
+        "id": entry.id, "label": entry.label, "spec": ref.spec, "wind": wind_spec,
+        "kind": kind, "position_defined": entry.position_defined, "metric_options": dict(opts),
+        "headline": list(entry.headline or _DEFAULT_HEADLINE[kind]), "seeds": list(seeds),
+    }
+
+
+def fly_episodes(agent: AgentSource, entry: SuiteEntry, seeds: Sequence[int], aircraft: str,
+                 env_overrides: Mapping[str, Any], lead_in_s: float, init: dict[str, float]):
+    """Fly the episodes of one entry with the given seeds and score them, writing nothing:
+    the unit of work of a parallel evaluation (`flightrl.parallel`). Returns
+    (record without episodes, agent info, [(seed, flight log, metrics, wall_s)])."""
+    env, policy, info, ref, kind, opts = _entry_setup(agent, entry, aircraft, env_overrides,
+                                                      lead_in_s, init)
+    record = _entry_record(entry, ref, env.wind.spec, kind, opts, list(seeds))
+    out = []
+    try:
+        for s in seeds:
+            t0 = time.perf_counter()
+            log = rollout(env, policy, seed=s, controller=info.get("name", ""))
+            m = _episode_metrics(log, lead_in_s, kind, opts)
+            out.append((s, log, m, time.perf_counter() - t0))
+    finally:
+        env.close()
+    return record, info, out
+
+
+def _save_episode(log: flightlog.FlightLog, m: dict, entry_id: str, s: int, out_dir: Path | None,
+                  sink: Any, t0: float) -> dict[str, Any]:
+    """The episode object of a record; writes its flight log (and recording) when asked.
+    `wall_s` counts from `t0` (perf_counter)."""
+    log.success = bool(m["success"])
+    ep: dict[str, Any] = {"seed": s, "steps": int(log.n_steps), "terminated": bool(log.terminated),
+                          "reason": log.reason, "flight_log": None, "rrd": None}
+    name = f"{entry_id}_seed{s}"
+    if out_dir is not None:
+        path = flightlog.save(log, out_dir / "flights" / f"{name}.npz")
+        ep["flight_log"] = path.relative_to(out_dir).as_posix()
+    if sink is not None:
+        rrd = sink.log_episode(log, name)
+        if rrd is not None:
+            rrd = Path(rrd)
+            ep["rrd"] = (rrd.relative_to(out_dir).as_posix()
+                         if out_dir is not None and rrd.is_relative_to(out_dir) else str(rrd))
+    ep["wall_s"] = time.perf_counter() - t0
+    ep["metrics"] = m
+    return ep
+
+
+def _finish_record(record: dict[str, Any], eps: list[dict], wall_s: float) -> dict[str, Any]:
+    """Aggregate the episodes (in seed order) into the record."""
+    record["aggregate"] = aggregate([e["metrics"] for e in eps])
+    record["episodes"] = eps
+    record["wall_s"] = wall_s
+    return record
+
+
 def _evaluate_entry(agent: AgentSource, entry: SuiteEntry, episodes: int, seed: int,
                     aircraft: str, env_overrides: Mapping[str, Any], lead_in_s: float,
                     init: dict[str, float], out_dir: Path | None, sink: Any,
                     progress: _Progress | None, agent_info: dict) -> dict:
     t_start = time.perf_counter()
-    overrides = {**policy_env_settings(agent), **env_overrides, "init": init}
-    spec = entry.spec
-    ref = make(spec)
-    env = FlightEnv(aircraft=aircraft, reference=ref, wind=entry.wind, lead_in_s=lead_in_s,
-                    **overrides)
-    policy, info = make_agent(agent, env)
+    env, policy, info, ref, kind, opts = _entry_setup(agent, entry, aircraft, env_overrides,
+                                                      lead_in_s, init)
     agent_info.update(info)
-    kind = entry.kind or kind_of(ref)
-    opts = metric_options(ref, kind, lead_in_s, env.wind.spec, entry.options)
-    record: dict[str, Any] = {
-        "id": entry.id, "label": entry.label, "spec": ref.spec, "wind": env.wind.spec,
-        "kind": kind, "position_defined": entry.position_defined, "metric_options": opts,
-        "headline": list(entry.headline or _DEFAULT_HEADLINE[kind]),
-        "seeds": [seed + i for i in range(episodes)],
-    }
+    record = _entry_record(entry, ref, env.wind.spec, kind, opts,
+                           [seed + i for i in range(episodes)])
     eps: list[dict] = []
     controller = agent_info.get("name", "")
     if progress is not None:
         progress.start()
-    for i in range(episodes):
-        s = seed + i
+    for s in record["seeds"]:
         t0 = time.perf_counter()
         log = rollout(env, policy, seed=s, controller=controller)
         m = _episode_metrics(log, lead_in_s, kind, opts)
-        log.success = bool(m["success"])
-        ep: dict[str, Any] = {"seed": s, "steps": int(log.n_steps), "terminated": bool(log.terminated),
-                              "reason": log.reason, "flight_log": None, "rrd": None}
-        name = f"{entry.id}_seed{s}"
-        if out_dir is not None:
-            path = flightlog.save(log, out_dir / "flights" / f"{name}.npz")
-            ep["flight_log"] = path.relative_to(out_dir).as_posix()
-        if sink is not None:
-            rrd = sink.log_episode(log, name)
-            if rrd is not None:
-                rrd = Path(rrd)
-                ep["rrd"] = (rrd.relative_to(out_dir).as_posix()
-                             if out_dir is not None and rrd.is_relative_to(out_dir) else str(rrd))
-        ep["wall_s"] = time.perf_counter() - t0
-        ep["metrics"] = m
-        eps.append(ep)
+        eps.append(_save_episode(log, m, entry.id, s, out_dir, sink, t0))
         if progress is not None:
             progress.step(entry.id)
     env.close()
-    record["aggregate"] = aggregate([e["metrics"] for e in eps])
-    record["episodes"] = eps
-    record["wall_s"] = time.perf_counter() - t_start
-    return record
+    return _finish_record(record, eps, time.perf_counter() - t_start)
 
 
 def evaluate(policy_or_controller_factory: AgentSource, manoeuvre_spec: str | os.PathLike | Reference,
@@ -532,7 +575,8 @@ def evaluate(policy_or_controller_factory: AgentSource, manoeuvre_spec: str | os
              lead_in_s: float = DEFAULT_LEAD_IN_S, kind: str | None = None,
              out_dir: str | os.PathLike | None = None, rerun: Any = None,
              options: Mapping[str, Any] | None = None, init: Mapping[str, float] | None = None,
-             progress: bool = False, entry: str | None = None) -> dict:
+             progress: bool = False, entry: str | None = None, workers: int = 1,
+             address: str | None = None, backend: str = "auto") -> dict:
     """Fly `episodes` seeded episodes of one manoeuvre and return its record (module docstring).
 
     kind: "tracking" | "step" | "flip", None = from the manoeuvre; options: extra
@@ -540,9 +584,13 @@ def evaluate(policy_or_controller_factory: AgentSource, manoeuvre_spec: str | os
     default `EVAL_INIT`); env_overrides: more `EnvConfig` fields; out_dir: where flight logs
     (and recordings) go, None = write nothing; rerun: None/"off", a RerunSink mode, a dict of
     RerunSink kwargs, or an open RerunSink. `entry`: the id used in file names.
+    workers > 1 spreads the episodes over Ray workers or local processes (`flightrl.parallel`:
+    `address` joins a Ray cluster, `backend` is "auto" | "ray" | "processes"); the metrics are
+    identical to the serial run's.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    _check_workers(workers, address, backend)
     ref = make(manoeuvre_spec)
     spec = os.fspath(manoeuvre_spec) if isinstance(manoeuvre_spec, os.PathLike) else ref.spec
     wind = make_wind(wind).spec
@@ -554,9 +602,17 @@ def evaluate(policy_or_controller_factory: AgentSource, manoeuvre_spec: str | os
     bar = _Progress(episodes, progress)
     try:
         info: dict = {}
-        rec = _evaluate_entry(policy_or_controller_factory, e, episodes, seed, aircraft,
-                              dict(env_overrides or {}), lead_in_s, _init_dict(init), out, sink,
-                              bar, info)
+        if workers > 1:
+            from flightrl.parallel import evaluate_entries
+
+            rec = evaluate_entries(policy_or_controller_factory, [e], episodes, seed, aircraft,
+                                   dict(env_overrides or {}), lead_in_s, _init_dict(init), out,
+                                   sink, bar, info, workers=workers, address=address,
+                                   backend=backend)[e.id]
+        else:
+            rec = _evaluate_entry(policy_or_controller_factory, e, episodes, seed, aircraft,
+                                  dict(env_overrides or {}), lead_in_s, _init_dict(init), out,
+                                  sink, bar, info)
         rec["agent"] = info
         return rec
     finally:
@@ -571,15 +627,18 @@ def run_suite(policy_or_controller_factory: AgentSource, suite: str | Sequence[S
               lead_in_s: float = DEFAULT_LEAD_IN_S, out_dir: str | os.PathLike | None = None,
               rerun: Any = None, only: Iterable[str] | None = None,
               init: Mapping[str, float] | None = None, progress: bool = False,
-              command: str = "") -> dict:
+              command: str = "", workers: int = 1, address: str | None = None,
+              backend: str = "auto") -> dict:
     """Evaluate every entry of a suite (`episodes` each) and return the eval.json object.
 
     wind: None keeps each entry's own wind; a spec replaces the wind of the calm entries (the
     wind entries keep theirs). only: id prefixes to run (e.g. ["Q0", "Q2"]). An entry whose
     reference cannot be built is recorded with an "error" and counts as failed; any other
-    error (a bad policy, a bad option) raises. Writes eval.json and summary.md to out_dir."""
+    error (a bad policy, a bad option) raises. Writes eval.json and summary.md to out_dir.
+    workers, address, backend: as in `evaluate` (episodes of all entries share the workers)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    _check_workers(workers, address, backend)
     entries = select_entries(suite, only)
     if wind is not None:
         make_wind(wind)  # fail early on a bad spec
@@ -592,6 +651,7 @@ def run_suite(policy_or_controller_factory: AgentSource, suite: str | Sequence[S
     t0 = time.perf_counter()
     sink, owned = _open_sink(rerun, out)
     bar = _Progress(episodes * len(entries), progress)
+    parallel: list[SuiteEntry] = []
     try:
         for e in entries:
             try:
@@ -603,9 +663,20 @@ def run_suite(policy_or_controller_factory: AgentSource, suite: str | Sequence[S
                 for _ in range(episodes):
                     bar.step(e.id)
                 continue
+            if workers > 1:
+                result["manoeuvres"][e.id] = None  # filled below, keeping the suite's order
+                parallel.append(e)
+                continue
             result["manoeuvres"][e.id] = _evaluate_entry(
                 policy_or_controller_factory, e, episodes, seed, aircraft, dict(env_overrides or {}),
                 lead_in_s, get_init, out, sink, bar, result["agent"])
+        if parallel:
+            from flightrl.parallel import evaluate_entries
+
+            result["manoeuvres"].update(evaluate_entries(
+                policy_or_controller_factory, parallel, episodes, seed, aircraft,
+                dict(env_overrides or {}), lead_in_s, get_init, out, sink, bar, result["agent"],
+                workers=workers, address=address, backend=backend))
     finally:
         bar.close()
         if owned:
@@ -615,6 +686,15 @@ def run_suite(policy_or_controller_factory: AgentSource, suite: str | Sequence[S
     if out is not None:
         write_outputs(result, out)
     return result
+
+
+def _check_workers(workers: int, address: str | None, backend: str) -> None:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
+    if backend not in ("auto", "ray", "processes"):
+        raise ValueError(f"backend must be one of auto, ray, processes; got {backend!r}")
+    if address and workers == 1:
+        raise ValueError("--address needs --workers N (N > 1): a serial evaluation runs here")
 
 
 def _header(command: str, aircraft: str, episodes: int, seed: int, lead_in_s: float,
@@ -783,6 +863,9 @@ def _command_line(args: argparse.Namespace, episodes: int) -> str:
     parts += ["--lead-in", f"{args.lead_in:g}", "--out", str(args.out_resolved)]
     if args.rerun != "off":
         parts += ["--rerun", args.rerun]
+    if args.workers > 1:
+        parts += ["--workers", str(args.workers), "--backend", args.backend]
+        parts += ["--address", args.address] if args.address else []
     return shlex.join(parts)
 
 
@@ -797,6 +880,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     episodes = args.episodes or (DEFAULT_SUITE_EPISODES if args.suite else DEFAULT_EPISODES)
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    _check_workers(args.workers, args.address, args.backend)
+    if args.workers > 1:
+        from flightrl.parallel import resolve_backend
+
+        resolve_backend(args.backend, args.address)  # Ray missing: fail before any work
+    par = {"workers": args.workers, "address": args.address, "backend": args.backend}
     init = parse_init(args.init) if args.init else None
     agent_name = Path(args.policy).stem if args.policy else args.controller
     target = args.suite or (Path(args.trajectory) if args.trajectory else args.manoeuvre)
@@ -813,7 +902,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.suite:
         result = run_suite(agent, args.suite, episodes, args.seed, args.aircraft, args.wind,
                            lead_in_s=args.lead_in, out_dir=out, rerun=rerun, only=only,
-                           init=init, progress=True, command=command)
+                           init=init, progress=True, command=command, **par)
     else:
         result = _header(command, args.aircraft, episodes, args.seed, args.lead_in,
                          _init_dict(init), args.wind, {}, None)
@@ -821,7 +910,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec = Path(args.trajectory) if args.trajectory else args.manoeuvre
         rec = evaluate(agent, spec, episodes, args.seed, args.aircraft, args.wind or "calm",
                        lead_in_s=args.lead_in, out_dir=out, rerun=rerun, init=init,
-                       progress=True)
+                       progress=True, **par)
         result["agent"] = rec.pop("agent")
         result["manoeuvres"][rec["id"]] = rec
         result["wall_s"] = time.perf_counter() - t0
@@ -873,6 +962,15 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
                         "(default %(default)s)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default logs/eval/<agent>_<manoeuvre or suite>)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="fly episodes on N parallel workers: Ray tasks, or local processes "
+                        "without Ray; same metrics as serial (default %(default)s: serial)")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="with --workers: join this Ray cluster (e.g. auto, ray://head:10001) "
+                        "instead of starting a local Ray instance")
+    p.add_argument("--backend", choices=["auto", "ray", "processes"], default="auto",
+                   help="with --workers: Ray tasks or local processes; auto = Ray when "
+                        "installed (default %(default)s)")
     from flightrl.cli import add_rerun_args
 
     add_rerun_args(p)
