@@ -8,9 +8,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from flightrl.agents.ddpg import DDPG, DDPGConfig, load_policy, polyak_, preset
 from flightrl.agents.noise import OUNoise, sigma_at
+from flightrl.agents.optim import FastAdam, clip_grad_norm_
 from flightrl.agents.replay import Batch, ReplayBuffer
 
 torch.set_num_threads(1)
@@ -208,18 +210,53 @@ def test_policy_delay_updates_actor_and_targets_every_other_step():
     )
 
 
-def test_actor_step_leaves_critic_gradients_untouched():
+def test_actor_step_leaves_the_critic_update_untouched():
     b = random_batch()
-    agent = DDPG(
-        OBS, ACT, preset("ddpg")
-    )  # policy_delay 1: an actor step follows every critic step
+    agent = DDPG(OBS, ACT, preset("ddpg"))  # policy_delay 1: an actor step follows every critic step
     twin = DDPG(OBS, ACT, preset("ddpg"))
     agent.update(b)
     y = twin.target(b.reward, b.next_obs, b.discount)
     ((twin.critic(b.obs, b.action) - y) ** 2).sum(0).mean().backward()  # the critic loss alone
+    reference = torch.optim.Adam(twin.critic.parameters(), lr=twin.cfg.critic_lr, fused=True)
+    reference.step()
     for p, q in zip(agent.critic.parameters(), twin.critic.parameters(), strict=True):
-        assert p.requires_grad
-        torch.testing.assert_close(p.grad, q.grad)
+        assert p.requires_grad and p.grad is None  # gradients go straight to the optimiser
+        assert torch.equal(p, q)
+    assert not all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), twin.actor.parameters(), strict=True))
+
+
+def test_fast_adam_matches_torch_adam_bit_for_bit_through_a_checkpoint():
+    torch.manual_seed(0)
+    nets = [nn.Sequential(nn.Linear(5, 8), nn.ReLU(), nn.Linear(8, 2)) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    fast = FastAdam(nets[0].parameters(), lr=1e-2)
+    ref = torch.optim.Adam(nets[1].parameters(), lr=1e-2, fused=True)
+    x = torch.randn(64, 5)
+    for i in range(6):
+        loss0, loss1 = (net(x * (i + 1)).square().mean() for net in nets)
+        fast.apply(torch.autograd.grad(loss0, list(nets[0].parameters())))
+        ref.zero_grad()
+        loss1.backward()
+        ref.step()
+        if i == 2:  # a checkpoint round trip in the middle
+            state = fast.state_dict()
+            fast = FastAdam(nets[0].parameters(), lr=1e-2)
+            fast.load_state_dict(state)
+    for p, q in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert all(float(fast.state[p]["step"]) == 6 for p in nets[0].parameters())
+
+
+def test_clip_grad_norm_matches_torch():
+    torch.manual_seed(0)
+    params = [torch.randn(3, 4, requires_grad=True), torch.randn(7, requires_grad=True)]
+    grads = [torch.randn(3, 4) * 10, torch.randn(7) * 10]
+    for p, g in zip(params, grads, strict=True):
+        p.grad = g.clone()
+    want = torch.nn.utils.clip_grad_norm_(params, 1.5, foreach=True)
+    got = clip_grad_norm_(grads, 1.5)
+    assert torch.equal(got, want) and all(torch.equal(p.grad, g) for p, g in zip(params, grads, strict=True))
+    assert float(torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))) == pytest.approx(1.5, rel=1e-5)
 
 
 def test_train_step_follows_the_utd_ratio():

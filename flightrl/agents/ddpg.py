@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from flightrl.agents.noise import GaussianNoise, OUNoise, sigma_at
+from flightrl.agents.optim import FastAdam, clip_grad_norm_
 from flightrl.agents.replay import Batch, ReplayBuffer
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -273,8 +274,10 @@ class DDPG:
             self.critic = Critics(obs_dim, act_dim, cfg).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
-        self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
+        self._actor_params = list(self.actor.parameters())
+        self._critic_params = list(self.critic.parameters())
+        self.actor_opt = FastAdam(self._actor_params, cfg.actor_lr)
+        self.critic_opt = FastAdam(self._critic_params, cfg.critic_lr)
         self._polyak_pairs = [
             (list(self.actor_target.parameters()), list(self.actor.parameters())),
             (list(self.critic_target.parameters()), list(self.critic.parameters())),
@@ -397,11 +400,10 @@ class DDPG:
             critic_loss = per_sample.mean()
         else:
             critic_loss = (per_sample * batch.weights).mean()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
+        grads = torch.autograd.grad(critic_loss, self._critic_params)
         if cfg.max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm, foreach=True)
-        self.critic_opt.step()
+            clip_grad_norm_(grads, cfg.max_grad_norm)
+        self.critic_opt.apply(grads)
         self.n_updates += 1
 
         if self.n_updates % cfg.policy_delay == 0:
@@ -420,15 +422,12 @@ class DDPG:
 
     def _actor_step(self, obs: torch.Tensor) -> torch.Tensor:
         """Ascend Q_1 (n_critics <= 2) or the ensemble mean (n_critics > 2)."""
-        self.critic.requires_grad_(False)  # no critic weight gradients from the actor loss
         members = slice(0, 1) if self.cfg.n_critics <= 2 else None
         actor_loss = -self.critic(obs, self.actor(obs), members).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        grads = torch.autograd.grad(actor_loss, self._actor_params)  # no critic weight gradients
         if self.cfg.max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.max_grad_norm, foreach=True)
-        self.actor_opt.step()
-        self.critic.requires_grad_(True)
+            clip_grad_norm_(grads, self.cfg.max_grad_norm)
+        self.actor_opt.apply(grads)
         return actor_loss.detach()
 
     def train_step(self, buffer: ReplayBuffer, env_steps: int) -> dict[str, torch.Tensor] | None:
