@@ -599,6 +599,10 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
           overrides: dict | None = None, rerun: str = "off", rerun_url: str | None = None,
           progress: bool = True) -> dict:
     """Train from a config (or resume a run directory). Returns a summary dict."""
+    if _discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn: flightrl.train_discrete
+        from flightrl.train_discrete import train as train_discrete
+
+        return train_discrete(config, run, resume, overrides, progress)
     if resume:
         run_dir = Path(resume)
         cfg_path = run_dir / "config.toml"
@@ -624,6 +628,18 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
     return summary
 
 
+DISCRETE_ALGOS = ("q-table", "model-vi", "dqn")  # the discrete-control trainer's (issue 9)
+
+
+def _discrete_algo(config: str | None, resume: str | None, overrides: dict | None) -> bool:
+    """Whether train.algo (a flag, else the config file, else the resumed run's) is discrete."""
+    algo = (overrides or {}).get("train", {}).get("algo")
+    path = Path(resume) / "config.toml" if resume else config
+    if algo is None and path and Path(path).is_file():
+        algo = load_toml(path).get("train", {}).get("algo")
+    return algo in DISCRETE_ALGOS
+
+
 def register_cli(sub) -> None:
     p = sub.add_parser("train", help="train a policy (DDPG/TD3); no flags = quadrotor hover",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -631,7 +647,11 @@ def register_cli(sub) -> None:
     p.add_argument("--aircraft", help="aircraft name (env.aircraft)")
     p.add_argument("--manoeuvre", metavar="SPEC", help="manoeuvre spec or CSV (env.manoeuvre)")
     p.add_argument("--wind", metavar="SPEC", help="wind spec (env.wind)")
-    p.add_argument("--algo", choices=sorted(PRESETS), help="ddpg or td3 preset (train.algo)")
+    p.add_argument("--algo", choices=sorted(PRESETS) + list(DISCRETE_ALGOS),
+                   help="ddpg or td3 preset, or a discrete-control algo: q-table, model-vi, dqn "
+                        "(train.algo; see flightrl/train_discrete.py)")
+    p.add_argument("--env", metavar="ID", help="with q-table | model-vi | dqn: the env id, "
+                   "flightrl/QuadAltitudeDiscrete-v0 (default) or flightrl/QuadWaypointsDiscrete-v0")
     p.add_argument("--steps", type=int, help="env steps to train (train.steps)")
     p.add_argument("--seed", type=int, help="seed of torch, numpy and the envs (train.seed)")
     p.add_argument("--envs", type=int, help="parallel environments (train.envs)")
@@ -653,6 +673,17 @@ def _cmd_train(args) -> int:
                                  ("envs", args.envs)) if v is not None}
     if args.prefill:  # --prefill (flightrl.replay)
         train_o["prefill"] = args.prefill
+    if _discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
+        for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),
+                            ("--rerun", None if args.rerun == "off" else args.rerun)):
+            if value is not None:
+                raise ValueError(f"{flag} is not used by the discrete-control algos (q-table, model-vi, dqn)")
+        train_o.pop("envs", None)
+        if args.env:
+            train_o["env_id"] = args.env
+    elif args.env:
+        raise ValueError(f"--env is for --algo q-table | model-vi | dqn; {args.algo or 'ddpg/td3'} "
+                         "trains FlightEnv tasks (use --aircraft and --manoeuvre)")
     overrides = {k: v for k, v in (("env", env), ("train", train_o)) if v}
     summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
                     rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress)

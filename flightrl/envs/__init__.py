@@ -31,12 +31,23 @@ ENV_IDS: dict[str, dict] = {
 }
 
 
+# Discrete-control tasks (flightrl.envs.discrete): id -> entry point. Their options are the
+# fields of AltitudeConfig / WaypointsConfig, as keywords of gym.make.
+DISCRETE_ENV_IDS: dict[str, str] = {
+    "flightrl/QuadAltitudeDiscrete-v0": "flightrl.envs.discrete:QuadAltitudeDiscreteEnv",
+    "flightrl/QuadWaypointsDiscrete-v0": "flightrl.envs.discrete:QuadWaypointsDiscreteEnv",
+}
+
+
 def register_envs() -> None:
     import gymnasium as gym
 
     for env_id, kwargs in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point="flightrl.envs.flight_env:FlightEnv", kwargs=kwargs)
+    for env_id, entry_point in DISCRETE_ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point)
 
 
-__all__ = ["ENV_IDS", "EnvConfig", "FlightEnv", "InitRanges", "RewardWeights", "register_envs"]
+__all__ = ["DISCRETE_ENV_IDS", "ENV_IDS", "EnvConfig", "FlightEnv", "InitRanges", "RewardWeights", "register_envs"]
