@@ -1,4 +1,4 @@
-"""The `flightrl` command line: train | eval | fly | replay | manoeuvres | aircraft.
+"""The `flightrl` command line: train | eval | fly | replay | sweep | manoeuvres | aircraft.
 
 Bad input (an unknown aircraft, manoeuvre, key or file) and OS errors (a full or read-only disk)
 print one line, `flightrl: error: ...`, and exit with code 2, without a traceback.
@@ -95,7 +95,7 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for module in ("flightrl.train", "flightrl.evaluate", "flightrl.replay"):
+    for module in ("flightrl.train", "flightrl.evaluate", "flightrl.replay", "flightrl.sweep"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:
