@@ -870,6 +870,17 @@ def _command_line(args: argparse.Namespace, episodes: int) -> str:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    if args.policy and Path(args.policy).is_file():  # --- discrete-control policies (issue 9) ---
+        from flightrl.train_discrete import eval_cli, is_discrete_policy
+
+        if is_discrete_policy(args.policy):  # a q-table / model-vi / dqn controller: its own env
+            if args.manoeuvre or args.trajectory or args.suite:
+                raise ValueError(f"{args.policy} is a discrete-control policy: it flies the env it was "
+                                 "trained on; leave out --manoeuvre, --trajectory and --suite")
+            out = Path(args.out) if args.out else Path("logs") / "eval" / f"{Path(args.policy).stem}_discrete"
+            return eval_cli(args.policy, args.episodes or DEFAULT_EPISODES, args.seed, out)
+    if not (args.manoeuvre or args.trajectory or args.suite):
+        raise ValueError("one of --manoeuvre, --trajectory or --suite is required")
     agent: AgentSource = Path(args.policy) if args.policy else args.controller
     if args.policy and not Path(args.policy).is_file():
         raise FileNotFoundError(f"{args.policy}: no such policy file")
@@ -938,7 +949,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", metavar="CKPT", help="trained policy file (policy.pt)")
     who.add_argument("--controller", metavar="NAME", help="classical controller, e.g. pid")
-    what = p.add_mutually_exclusive_group(required=True)
+    what = p.add_mutually_exclusive_group()  # one is required, except for discrete-control policies
     what.add_argument("--manoeuvre", metavar="SPEC",
                       help="manoeuvre spec, e.g. figure-eight:amplitude=2,period=8 "
                            "(see `flightrl manoeuvres`)")

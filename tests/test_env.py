@@ -8,17 +8,18 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import flightrl
-from flightrl.envs import ENV_IDS, FlightEnv
+from flightrl.envs import DISCRETE_ENV_IDS, ENV_IDS, FlightEnv
 from flightrl.manoeuvres import make, save_csv
 
 
-@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS) + sorted(DISCRETE_ENV_IDS))
 def test_check_env_passes_without_warnings(env_id):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = gym.make(env_id)
         check_env(env.unwrapped)
-    assert env.observation_space.shape == (sum(e - s for _, s, e in env.unwrapped.obs_layout),)
+    if env_id in ENV_IDS:  # the discrete-control envs (tests/test_discrete.py) have no obs_layout
+        assert env.observation_space.shape == (sum(e - s for _, s, e in env.unwrapped.obs_layout),)
 
 
 def _actions(n, seed):
