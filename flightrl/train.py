@@ -16,9 +16,10 @@ The run directory `logs/<run>/` holds:
     policy_last.pt    the latest policy
     eval/             evaluation flight logs and recordings
 
-Collection runs `envs` environments in worker processes (Gymnasium AsyncVectorEnv, same-step
-autoreset, so the real final observation of every episode goes into the buffer) while the learner
-updates in the main process: stepping and learning overlap on two cores.
+Collection runs `envs` environments in `env_workers` worker processes (`flightrl.vector`, by
+default one process for all of them; same-step autoreset, so the real final observation of every
+episode goes into the buffer) while the learner updates in the main process: stepping and learning
+overlap, one core each.
 """
 
 from __future__ import annotations
@@ -35,13 +36,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
 from flightrl.config import load_toml, merge, to_toml
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
+from flightrl.vector import WorkerVectorEnv
 
 
 @dataclass
@@ -53,6 +54,7 @@ class TrainSettings:
     steps: int = 200_000
     seed: int = 0
     envs: int = 2
+    env_workers: int = 1  # processes stepping the envs (0 = in the trainer's own process)
     buffer_size: int = 1_000_000
     eval_every: int = 10_000
     eval_episodes: int = 5
@@ -77,6 +79,7 @@ class TrainSettings:
             (self.steps > 0, "steps must be > 0"),
             (self.seed >= 0, "seed must be >= 0"),
             (self.envs >= 1, "envs must be >= 1"),
+            (self.env_workers >= 0, "env_workers must be >= 0"),
             (self.buffer_size >= self.envs, "buffer_size must be >= envs"),
             (self.eval_every > 0 and self.checkpoint_every > 0 and self.log_every > 0,
              "eval_every, checkpoint_every and log_every must be > 0"),
@@ -269,17 +272,6 @@ def make_env_fn(env_cfg: EnvConfig):
     return fn
 
 
-class _SyncVectorEnv(gym.vector.SyncVectorEnv):
-    """SyncVectorEnv (envs = 1) with the step_async / step_wait pair the training loop uses:
-    gymnasium 1.x has them only on AsyncVectorEnv (`--envs 1` died with an AttributeError)."""
-
-    def step_async(self, actions) -> None:
-        self._pending = actions
-
-    def step_wait(self):
-        return self.step(self._pending)
-
-
 class Trainer:
     """One training run: collection, learning, evaluation, checkpoints."""
 
@@ -346,11 +338,7 @@ class Trainer:
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
               f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
 
-        envs = gym.vector.AsyncVectorEnv(
-            [make_env_fn(cfg.env) for _ in range(t.envs)],
-            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, context="fork" if os.name != "nt" else None,
-        ) if t.envs > 1 else _SyncVectorEnv(
-            [make_env_fn(cfg.env)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        envs = WorkerVectorEnv([make_env_fn(cfg.env) for _ in range(t.envs)], workers=t.env_workers)
         self._apply_curriculum(envs, step)
         # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
         obs, _ = envs.reset(seed=[t.seed * 1_000_003 + step + i for i in range(t.envs)])
@@ -633,11 +621,15 @@ DISCRETE_ALGOS = ("q-table", "model-vi", "dqn")  # the discrete-control trainer'
 
 def _discrete_algo(config: str | None, resume: str | None, overrides: dict | None) -> bool:
     """Whether train.algo (a flag, else the config file, else the resumed run's) is discrete."""
-    algo = (overrides or {}).get("train", {}).get("algo")
+    def algo_of(cfg) -> object:  # malformed sections are resolve_config's to report
+        section = cfg.get("train") if isinstance(cfg, dict) else None
+        return section.get("algo") if isinstance(section, dict) else None
+
+    algo = algo_of(overrides or {})
     path = Path(resume) / "config.toml" if resume else config
     if algo is None and path and Path(path).is_file():
-        algo = load_toml(path).get("train", {}).get("algo")
-    return algo in DISCRETE_ALGOS
+        algo = algo_of(load_toml(path))
+    return isinstance(algo, str) and algo in DISCRETE_ALGOS
 
 
 def register_cli(sub) -> None:

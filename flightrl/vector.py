@@ -1,0 +1,181 @@
+"""A vector env whose environments live in a few worker processes (by default one).
+
+Gymnasium's AsyncVectorEnv gives every environment its own process. A trainer that learns while
+it collects then has three busy processes on a 2-core machine: every step wakes two workers, and
+they preempt the learner (measured: 2 async envs trained slower than 1 env in-process). Here the
+environments are split among `workers` processes, each stepping its share with a SyncVectorEnv,
+so with one worker the learner keeps one core and JSBSim the other.
+
+The API is the subset the trainer uses, with Gymnasium's semantics (same-step autoreset, infos
+as dicts of arrays with "_key" masks): ``reset(seed=[...])``, ``step_async`` / ``step_wait``,
+``step``, ``call(name, *args)``, ``close``. ``workers=0`` steps the envs in this process.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import traceback
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+
+_SAME_STEP = gym.vector.AutoresetMode.SAME_STEP
+
+
+class _WorkerError(RuntimeError):
+    pass
+
+
+def _serve(conn, env_fns: list[Callable[[], gym.Env]]) -> None:
+    """Worker loop: own a SyncVectorEnv and answer (command, data) requests."""
+    envs = None
+    try:
+        envs = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
+        conn.send(("ok", None))
+        while True:
+            cmd, data = conn.recv()
+            if cmd == "close":
+                break
+            try:
+                if cmd == "step":
+                    out = envs.step(data)
+                elif cmd == "reset":
+                    out = envs.reset(seed=data)
+                else:  # "call"
+                    out = envs.call(data[0], *data[1])
+                conn.send(("ok", out))
+            except Exception:  # noqa: BLE001 - reported to the trainer, which raises it
+                conn.send(("error", traceback.format_exc()))
+    except (EOFError, KeyboardInterrupt, BrokenPipeError):
+        pass
+    except Exception:  # noqa: BLE001 - e.g. the env failed to build
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        if envs is not None:
+            envs.close()
+        conn.close()
+
+
+def _merge_infos(parts: list[dict], sizes: list[int]) -> dict:
+    """Concatenate per-worker vector infos (dicts of arrays, "_key" masks, nested dicts)."""
+    out: dict = {}
+    for key in dict.fromkeys(k for p in parts for k in p):
+        values = [p.get(key) for p in parts]
+        if any(isinstance(v, dict) for v in values):
+            out[key] = _merge_infos([v if isinstance(v, dict) else {} for v in values], sizes)
+            continue
+        like = next(np.asarray(v) for v in values if v is not None)
+        fill = None if like.dtype == object else np.zeros((), like.dtype)
+        out[key] = np.concatenate([
+            np.asarray(v) if v is not None else np.full((n, *like.shape[1:]), fill, like.dtype)
+            for v, n in zip(values, sizes, strict=True)
+        ])
+    return out
+
+
+class WorkerVectorEnv:
+    """`len(env_fns)` envs stepped by `workers` processes (0 = in this process)."""
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int = 1) -> None:
+        if workers < 0:
+            raise ValueError(f"workers must be >= 0, got {workers}")
+        self.num_envs = len(env_fns)
+        self._local = None
+        self._conns: list = []
+        self._procs: list = []
+        if workers == 0:
+            self._local = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
+            self._sizes = [self.num_envs]
+        else:
+            chunks = [list(c) for c in np.array_split(np.arange(self.num_envs), min(workers, self.num_envs))]
+            self._sizes = [len(c) for c in chunks]
+            ctx = mp.get_context("fork" if os.name != "nt" else "spawn")
+            for chunk in chunks:
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_serve, args=(child, [env_fns[i] for i in chunk]), daemon=True)
+                proc.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(proc)
+            self._receive()  # each worker built its envs
+        self._pending = None
+
+    # ------------------------------------------------------------------------- transport
+    def _receive(self) -> list:
+        results = []
+        for conn in self._conns:
+            try:
+                status, out = conn.recv()
+            except EOFError:
+                self.close()
+                raise _WorkerError("an environment worker process died") from None
+            if status == "error":
+                self.close()
+                raise _WorkerError(f"an environment worker failed:\n{out}")
+            results.append(out)
+        return results
+
+    def _split(self, values) -> list:
+        return np.split(np.asarray(values), np.cumsum(self._sizes)[:-1])
+
+    # ------------------------------------------------------------------------------- API
+    def reset(self, seed: list[int] | None = None):
+        if self._local is not None:
+            return self._local.reset(seed=seed)
+        seeds = self._split(seed) if seed is not None else [None] * len(self._conns)
+        for conn, s in zip(self._conns, seeds, strict=True):
+            conn.send(("reset", None if s is None else [int(x) for x in s]))
+        parts = self._receive()
+        return np.concatenate([p[0] for p in parts]), _merge_infos([p[1] for p in parts], self._sizes)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        if self._local is not None:
+            self._pending = actions
+            return
+        for conn, a in zip(self._conns, self._split(actions), strict=True):
+            conn.send(("step", a))
+
+    def step_wait(self):
+        if self._local is not None:
+            return self._local.step(self._pending)
+        parts = self._receive()
+        if len(parts) == 1:
+            return parts[0]
+        obs, rew, term, trunc = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        return obs, rew, term, trunc, _merge_infos([p[4] for p in parts], self._sizes)
+
+    def step(self, actions: np.ndarray):
+        self.step_async(actions)
+        return self.step_wait()
+
+    def call(self, name: str, *args) -> tuple:
+        """Call method `name` of every env; its results in env order."""
+        if self._local is not None:
+            return self._local.call(name, *args)
+        for conn in self._conns:
+            conn.send(("call", (name, args)))
+        return tuple(x for part in self._receive() for x in part)
+
+    def close(self) -> None:
+        if self._local is not None:
+            self._local.close()
+            self._local = None
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+            conn.close()
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        self._conns, self._procs = [], []
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass

@@ -1,0 +1,65 @@
+"""flightrl.vector: the same transitions whatever the number of worker processes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flightrl.envs.flight_env import EnvConfig, FlightEnv
+from flightrl.vector import WorkerVectorEnv
+
+
+def _fns(n):
+    cfg = EnvConfig(episode_s=0.3)  # short episodes: autoresets happen within the test
+    return [lambda: FlightEnv(config=cfg) for _ in range(n)]
+
+
+def _run(workers, n_envs=3, steps=40):
+    envs = WorkerVectorEnv(_fns(n_envs), workers=workers)
+    try:
+        obs, _ = envs.reset(seed=[11, 12, 13][:n_envs])
+        rng = np.random.default_rng(0)
+        out = [obs]
+        finals = 0
+        for _ in range(steps):
+            obs, rew, term, trunc, infos = envs.step(rng.uniform(-1, 1, (n_envs, 4)))
+            done = term | trunc
+            for i in np.flatnonzero(done):
+                out.append(infos["final_obs"][i])
+                finals += 1
+            out += [obs, rew, term, trunc]
+            if "reward_terms" in infos:  # absent when every env just reset (same-step autoreset)
+                out += [infos["reward_terms"]["pos"], infos["_reward_terms"]]
+        assert envs.call("set_init_scale", 0.5) == (None,) * n_envs
+        return out, finals
+    finally:
+        envs.close()
+
+
+def test_workers_do_not_change_a_single_bit():
+    ref, finals = _run(0)
+    assert finals >= 3  # the episodes really ended and autoreset inside the window
+    for workers in (1, 2, 3):
+        got, _ = _run(workers)
+        assert len(got) == len(ref)
+        assert all(np.asarray(a).tobytes() == np.asarray(b).tobytes() for a, b in zip(ref, got, strict=True))
+
+
+def test_a_failing_env_call_raises_with_the_worker_traceback():
+    envs = WorkerVectorEnv(_fns(2), workers=1)
+    try:
+        envs.reset(seed=[0, 1])
+        with pytest.raises(RuntimeError, match="no_such_method"):
+            envs.call("no_such_method")
+    finally:
+        envs.close()
+    with pytest.raises(ValueError, match="workers"):
+        WorkerVectorEnv(_fns(1), workers=-1)
+
+
+def test_an_env_that_fails_to_build_is_reported():
+    def broken():
+        raise ValueError("unknown aircraft 'zeppelin'")
+
+    with pytest.raises(RuntimeError, match="zeppelin"):
+        WorkerVectorEnv([broken], workers=1)
