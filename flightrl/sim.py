@@ -11,6 +11,7 @@ The model is loaded once. `reset()` re-initialises it in well under a millisecon
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import os
 import sys
@@ -45,7 +46,9 @@ def bundled_models() -> list[str]:
 
 @contextlib.contextmanager
 def silenced():
-    """Send C-level stdout/stderr to /dev/null: JSBSim prints its banner from C++."""
+    """Send stdout/stderr to /dev/null, at the file-descriptor level (C++ output) and at the
+    Python level (jsbsim's Python module writes its banner through sys.stdout, which pytest,
+    Jupyter and loggers replace)."""
     sys.stdout.flush()
     sys.stderr.flush()
     saved = os.dup(1), os.dup(2)
@@ -53,7 +56,8 @@ def silenced():
     try:
         os.dup2(devnull, 1)
         os.dup2(devnull, 2)
-        yield
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            yield
     finally:
         os.dup2(saved[0], 1)
         os.dup2(saved[1], 2)

@@ -30,6 +30,13 @@ def test_loading_prints_nothing():
     assert r.stdout == "" and r.stderr == ""
 
 
+def test_loading_prints_nothing_where_sys_stdout_is_replaced(capsys):
+    """jsbsim's Python module writes its banner through sys.stdout: Jupyter and pytest replace it."""
+    Simulator("quadrotor", 1000)
+    out, err = capsys.readouterr()
+    assert out == "" and err == ""
+
+
 def test_unknown_model_lists_available():
     with pytest.raises(ValueError, match="quadrotor.*ah1s"):
         Simulator("no-such-plane")
