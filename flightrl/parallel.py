@@ -80,7 +80,7 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
         if address:
             ray.init(address=address, **kwargs)
         else:
-            ray.init(num_cpus=num_cpus, **kwargs)
+            ray.init(address="local", num_cpus=num_cpus, **kwargs)  # never a stray cluster
     except (ConnectionError, RuntimeError, TimeoutError) as e:
         where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__

@@ -49,8 +49,9 @@ The sweep file (TOML; unknown keys are errors that name the file and list the va
     critic_lr = { loguniform = [1e-4, 1e-3] }   # also uniform = [a, b], randint = [a, b], choice = [...]
 
 A configuration is one point of [grid] x [random]; it runs once per seed. Trials are named
-`c<k>-s<seed>`. Each trial gets `torch_threads = CPUs // concurrency` (at least 1), so torch
-threads x concurrent trials <= the CPUs Ray was given.
+`c<k>-s<seed>`. Each trial runs with `min(train.torch_threads, CPUs // concurrency)` torch
+threads (at least 1), so torch threads x concurrent trials <= the CPUs Ray was given; Ray also
+reserves CPUs / concurrency for each trial.
 
 Resume: `--resume` continues an interrupted sweep. A trial that finished (or was stopped by the
 scheduler) left `done.json` in its run directory and is not run again; an unfinished one resumes
@@ -97,7 +98,7 @@ DISTRIBUTIONS = ("uniform", "loguniform", "randint", "choice")
 # Set by the sweep itself, per trial: not allowed in [train], [grid] or [random].
 _RESERVED = {"train.seed": "use [sweep] seeds", "train.run": "trials are named by the sweep",
              "train.logdir": "use [sweep] logdir",
-             "train.torch_threads": "set by the sweep from the CPUs and the concurrency"}
+             "train.torch_threads": "set it in [train]; the sweep caps it at CPUs // concurrency"}
 
 
 @dataclass
@@ -150,17 +151,18 @@ class Sweep:
     def base_config(self) -> str | None:
         return self.settings.base or None
 
-    def trial_overrides(self, trial: Trial, torch_threads: int = 1) -> dict:
+    def trial_overrides(self, trial: Trial, torch_threads: int | None = None) -> dict:
         o = json.loads(json.dumps(self.fixed))  # a deep copy
         if self.stop.steps:
             o.setdefault("train", {})["steps"] = self.stop.steps
         for key, value in trial.params.items():
             _set(o, key, value)
-        o.setdefault("train", {}).update(seed=trial.seed, run=trial.name,
-                                         logdir=str(self.dir.resolve()), torch_threads=torch_threads)
+        o.setdefault("train", {}).update(seed=trial.seed, run=trial.name, logdir=str(self.dir.resolve()))
+        if torch_threads is not None:
+            o["train"]["torch_threads"] = torch_threads
         return o
 
-    def trial_config(self, trial: Trial, torch_threads: int = 1) -> TrainConfig:
+    def trial_config(self, trial: Trial, torch_threads: int | None = None) -> TrainConfig:
         return resolve_config(self.base_config(), self.trial_overrides(trial, torch_threads))
 
 
@@ -171,12 +173,16 @@ def _set(d: dict, dotted: str, value: Any) -> None:
     d[leaf] = value
 
 
-def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+def _flatten(d: dict, prefix: str = "", depth: int = 0, distributions: bool = False) -> dict[str, Any]:
+    """{"agent": {"lr": x}} -> {"agent.lr": x}. With `distributions`, a one-key table of a list
+    below the section level ({ loguniform = [a, b] }) is a value, not a table."""
     out = {}
     for k, v in d.items():
         key = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict) and not (set(v) & set(DISTRIBUTIONS)):
-            out.update(_flatten(v, key))
+        leaf = distributions and depth >= 1 and isinstance(v, dict) and len(v) == 1 \
+            and isinstance(next(iter(v.values())), list)
+        if isinstance(v, dict) and not leaf:
+            out.update(_flatten(v, key, depth + 1, distributions))
         else:
             out[key] = v
     return out
@@ -255,12 +261,12 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         bar[k] = float(v)
     fixed = {k: data[k] for k in ("train", "env", "agent") if k in data}
     for key in _flatten(fixed):
-        if key in _RESERVED:
+        if key in _RESERVED and key != "train.torch_threads":
             raise ValueError(f"{where}: {key} cannot be set in a sweep file: {_RESERVED[key]}")
     if "steps" in fixed.get("train", {}):
         raise ValueError(f"{where}: train.steps: use [stop] steps")
     grid = _flatten(_section(data, "grid", where))
-    rand = _flatten(_section(data, "random", where))
+    rand = _flatten(_section(data, "random", where), distributions=True)
     for key in (*grid, *rand):
         if key.split(".")[0] not in ("train", "env", "agent"):
             raise ValueError(f"{where}: {key}: [grid] and [random] take [grid.train], [grid.env] or "
@@ -737,13 +743,14 @@ def _run_on_tune(sweep: Sweep, todo: list[Trial], n_done: int, address: str | No
         n_cpus = ray_cpus()
         conc = max_concurrent or sweep.settings.max_concurrent or n_cpus
         conc = max(1, min(conc, len(todo)))
-        threads = max(1, n_cpus // conc)
-        per_trial = min(float(threads), n_cpus / conc)
+        cap = max(1, n_cpus // conc)
+        threads = {t.name: max(1, min(sweep.trial_config(t).train.torch_threads, cap)) for t in todo}
         print(f"Ray: {n_cpus} CPUs{' at ' + address if address else ' (local instance)'}; "
-              f"{conc} concurrent trials x {threads} torch thread(s)", file=sys.stderr)
-        specs = {t.name: _trial_spec(sweep, t, threads) for t in todo}
-        cfg0 = sweep.trial_config(todo[0], threads)
-        trainable = tune.with_resources(_tune_trainable, {"cpu": per_trial})
+              f"{conc} concurrent trial(s) x {max(threads.values())} torch thread(s) "
+              f"(at most CPUs // concurrency = {cap})", file=sys.stderr)
+        specs = {t.name: _trial_spec(sweep, t, threads[t.name]) for t in todo}
+        cfg0 = sweep.trial_config(todo[0])
+        trainable = tune.with_resources(_tune_trainable, {"cpu": n_cpus / conc})
         tuner = tune.Tuner(
             trainable,
             param_space={"spec": tune.grid_search([specs[t.name] for t in todo])},
