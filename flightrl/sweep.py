@@ -506,9 +506,11 @@ def _short(v: Any) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
-def write_results(sweep: Sweep) -> dict:
-    """results.json, results.md and best_policy.pt in the sweep directory."""
+def write_results(sweep: Sweep, failed: dict[str, str] | None = None) -> dict:
+    """results.json, results.md and best_policy.pt in the sweep directory. `failed`: {trial:
+    error} of this session's failed trials."""
     res = results_table(sweep)
+    res["failed"] = dict(failed or {})
     d = sweep.dir
     if res["best"]:
         shutil.copyfile(res["best"]["policy"], d / ".best_policy.pt.tmp")
@@ -559,6 +561,8 @@ def run_trial(spec: dict, report=None) -> dict:
                              {"train": {"torch_threads": overrides["train"]["torch_threads"]}})
     else:
         cfg = resolve_config(spec["base"], overrides)
+        if run_dir.is_dir():  # an attempt killed before its first checkpoint: nothing to keep
+            shutil.rmtree(run_dir)
     trainer = _ReportingTrainer(cfg, run_dir, resume=resume, progress=False, bar=spec["bar"],
                                 stop_at_bar=spec["stop_at_bar"], report=report)
     summary = trainer.run()
@@ -685,14 +689,12 @@ def _progress_callback(sweep: Sweep, n_total: int, n_done_before: int):
 
         def on_trial_error(self, iteration, trials, trial, **info):
             self.done += 1
-            err = ""
             path = getattr(trial, "error_file", None) or ""
             try:
-                text = Path(path).read_text().strip().splitlines() if path else []
-                err = text[-1] if text else ""
+                err = _error_line(Path(path).read_text().strip().splitlines()) if path else ""
             except OSError:
-                pass
-            self._line(f"{trial.config['spec']['name']}: FAILED: {err or 'see ' + str(path)}")
+                err = ""
+            self._line(f"{trial.config['spec']['name']}: FAILED" + (f": {err}" if err else ""))
 
     return Progress()
 
@@ -723,17 +725,21 @@ def run_sweep(config: str | os.PathLike, address: str | None = None,
     print(f"sweep {sweep.settings.name}: {len(sweep.trials)} trials ({n_cfg} configurations x "
           f"{len(sweep.settings.seeds)} seeds) in {sweep.dir}"
           + (f"; {n_done} already finished, not rerun" if n_done else ""), file=sys.stderr)
+    failed: dict[str, str] = {}
     if todo:
-        _run_on_tune(sweep, todo, n_done, address, max_concurrent, cpus, tune)
-    res = write_results(sweep)
+        failed = _run_on_tune(sweep, todo, n_done, address, max_concurrent, cpus, tune)
+    res = write_results(sweep, failed)
     print(format_results(res))
+    for name, err in failed.items():
+        print(f"FAILED {name}: {err} (the trial's log: {sweep.dir / name}; rerun with --resume)")
     print(f"results: {sweep.dir / 'results.json'}"
           + (f"; best policy: {res['best']['exported']}" if res["best"] else ""))
     return res
 
 
 def _run_on_tune(sweep: Sweep, todo: list[Trial], n_done: int, address: str | None,
-                 max_concurrent: int | None, cpus: int | None, tune) -> None:
+                 max_concurrent: int | None, cpus: int | None, tune) -> dict[str, str]:
+    """Run the trials on Tune; returns {trial: first line of its error} for failed ones."""
     import ray
 
     from flightrl.parallel import ray_cpus, start_ray
@@ -747,15 +753,18 @@ def _run_on_tune(sweep: Sweep, todo: list[Trial], n_done: int, address: str | No
         threads = {t.name: max(1, min(sweep.trial_config(t).train.torch_threads, cap)) for t in todo}
         print(f"Ray: {n_cpus} CPUs{' at ' + address if address else ' (local instance)'}; "
               f"{conc} concurrent trial(s) x {max(threads.values())} torch thread(s) "
-              f"(at most CPUs // concurrency = {cap})", file=sys.stderr)
+              f"(at most CPUs // concurrency = {cap})"
+              + ("; more trials than CPUs: they share cores" if conc > n_cpus else ""), file=sys.stderr)
         specs = {t.name: _trial_spec(sweep, t, threads[t.name]) for t in todo}
-        cfg0 = sweep.trial_config(todo[0])
+        cfgs = [sweep.trial_config(t) for t in todo]
+        scheduler = _scheduler(sweep, max(c.train.steps for c in cfgs),
+                               min(c.train.eval_every for c in cfgs))
         trainable = tune.with_resources(_tune_trainable, {"cpu": n_cpus / conc})
         tuner = tune.Tuner(
             trainable,
             param_space={"spec": tune.grid_search([specs[t.name] for t in todo])},
             tune_config=tune.TuneConfig(
-                max_concurrent_trials=conc, reuse_actors=True, scheduler=_scheduler(sweep, cfg0.train.steps, cfg0.train.eval_every),
+                max_concurrent_trials=conc, reuse_actors=True, scheduler=scheduler,
                 trial_name_creator=lambda tr: tr.config["spec"]["name"],
                 trial_dirname_creator=lambda tr: tr.config["spec"]["name"]),
             run_config=tune.RunConfig(
@@ -764,7 +773,13 @@ def _run_on_tune(sweep: Sweep, todo: list[Trial], n_done: int, address: str | No
                 callbacks=[_progress_callback(sweep, len(sweep.trials), n_done)],
                 failure_config=tune.FailureConfig(max_failures=0)),
         )
-        tuner.fit()
+        grid = tuner.fit()
+        failed = {}
+        for r in grid:
+            if r.error is not None:
+                msg = str(getattr(r.error, "cause", None) or r.error).strip().splitlines()
+                failed[r.config["spec"]["name"]] = _error_line(msg)
+        return failed
     finally:
         if owned:
             ray.shutdown()
@@ -788,10 +803,18 @@ def register_cli(sub) -> None:
     p.set_defaults(func=_cmd_sweep)
 
 
+def _error_line(lines: list[str]) -> str:
+    """The informative line of a (Ray-wrapped) error: its last 'SomeError: ...' line."""
+    for line in reversed(lines):
+        if "Error: " in line or "Exception: " in line:
+            return line.strip()
+    return lines[-1].strip() if lines else "unknown error"
+
+
 def _cmd_sweep(args) -> int:
-    run_sweep(args.config, address=args.address, max_concurrent=args.max_concurrent,
-              resume=args.resume, cpus=args.cpus)
-    return 0
+    res = run_sweep(args.config, address=args.address, max_concurrent=args.max_concurrent,
+                    resume=args.resume, cpus=args.cpus)
+    return 1 if res.get("failed") else 0
 
 
 __all__ = ["load_sweep", "run_sweep", "run_trial", "results_table", "trial_summary"]

@@ -80,6 +80,9 @@ def test_two_trial_sweep_writes_the_table(local_ray, tmp_path, capsys):
     assert (d / "best_policy.pt").read_bytes() == Path(res["best"]["policy"]).read_bytes()
     run = d / "c00-s1"
     assert (run / "config.toml").is_file() and (run / "checkpoints" / "last.pt").is_file()
+    # 2 concurrent trials on 2 CPUs: 1 torch thread each
+    assert "torch_threads = 1\n" in (run / "config.toml").read_text()
+    assert "2 concurrent trial(s) x 1 torch thread(s)" in err
     assert main(["eval", "--policy", str(run / "policy.pt"), "--manoeuvre", "hover:duration=1",
                  "--episodes", "1", "--out", str(tmp_path / "ev")]) == 0
     assert main(["replay", str(tmp_path / "ev" / "flights"), "--resimulate"]) == 0
@@ -135,6 +138,17 @@ def test_resume_after_killing_the_driver_skips_the_finished_trial(local_ray, tmp
     assert (d / "c01-s0" / "metrics.jsonl").read_bytes() == before
 
 
+def test_a_failing_trial_is_reported_and_the_exit_code_says_so(local_ray, tmp_path, capsys):
+    # Every key is valid, so the file passes its checks; the trial fails when it starts.
+    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 150", name="fails")
+    cfg.write_text(cfg.read_text().replace("[train]\n", f'[train]\nprefill = "{tmp_path}/none-*.npz"\n'))
+    assert main(["sweep", "--config", str(cfg)]) == 1
+    out, err = capsys.readouterr()
+    assert "c00-s0: FAILED" in err and "no flight logs match this pattern" in out
+    res = json.loads((tmp_path / "logs" / "fails" / "results.json").read_text())
+    assert res["trials"]["c00-s0"]["status"] != "finished" and res["best"] is None
+
+
 def test_parallel_eval_on_ray_equals_serial(local_ray, tmp_path):
     from test_parallel_eval import ARGS, same_as_serial
 
@@ -142,6 +156,18 @@ def test_parallel_eval_on_ray_equals_serial(local_ray, tmp_path):
     assert main([*ARGS, "--out", str(serial)]) == 0
     assert main([*ARGS, "--out", str(out), "--workers", "2", "--backend", "ray"]) == 0
     same_as_serial(serial, out)
+
+
+def test_schedulers(local_ray, tmp_path):
+    from ray.tune.schedulers import ASHAScheduler, MedianStoppingRule
+
+    from flightrl.sweep import _scheduler
+
+    for kind, cls in (("asha", ASHAScheduler), ("median", MedianStoppingRule)):
+        sweep = load_sweep(_sweep_file(tmp_path, f'[scheduler]\nkind = "{kind}"\nmetric = "pos_rmse_m"'))
+        sched = _scheduler(sweep, max_t=1000, eval_every=150)
+        assert isinstance(sched, cls) and sched._metric == "pos_rmse_m" and sched._mode == "min"
+    assert _scheduler(load_sweep(_sweep_file(tmp_path, "")), 1000, 150) is None
 
 
 # --------------------------------------------------------------------------- without Ray
