@@ -91,6 +91,9 @@ class State:
     specific_force: np.ndarray
     agl: float
     fault: str = ""  # '' when healthy, else why not: nan, ground contact, extreme body rate/speed
+    # The same numbers as Python floats, for hot paths: pos 0:3, vel 3:6, quat 6:10, rates 10:13,
+    # specific_force 13:16, rot 16:25 (row-major).
+    values: list[float] = field(default_factory=list, repr=False)
 
 
 class Simulator:
@@ -253,13 +256,14 @@ class Simulator:
         ]
         w, x, y, z = frames.enu_flu_quat_from_ned_euler(phi, theta, psi)
         k = 4.448222 / (mass * 14.59390)  # specific force: lbf -> N over slug -> kg
-        flat = np.array([
+        values = [
             ey * FT, ez * FT, agl * FT - self.origin_agl, ve * FT, vn * FT, -vd * FT,
             w, x, y, z, p, -q, -r, fx * k, -fy * k, -fz * k,
             1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ])
+        ]
+        flat = np.array(values)
         fault = ""
         if not math.isfinite(ey + ez + agl + ve + vn + vd + phi + theta + psi + p + q + r):
             fault = "nan"
@@ -270,4 +274,4 @@ class Simulator:
         elif (ve * ve + vn * vn + vd * vd) * (FT * FT) > self.max_speed * self.max_speed:
             fault = "extreme speed"
         return State(flat[0:3], flat[3:6], flat[6:10], flat[16:25].reshape(3, 3), flat[10:13],
-                     flat[13:16], agl * FT, fault)
+                     flat[13:16], agl * FT, fault, values)

@@ -232,7 +232,6 @@ class FlightEnv(gym.Env):
         self._span_up = (cfg.action_scale * (high - self.hover)).tolist()
         self._span_down = (cfg.action_scale * (self.hover - low)).tolist()
         self._max_err2 = cfg.max_pos_error**2
-        self._x = np.zeros((2 + cfg.lookahead + 3, 3))
         self._n_obs = n_obs
         self._init_scale = 1.0
         self.state = None
@@ -371,45 +370,46 @@ class FlightEnv(gym.Env):
     def _observe(self, st, action: list[float]) -> tuple[np.ndarray, dict]:
         """The observation (see the module docstring) and the reward's cost terms.
 
-        One matrix product does every frame change: the rows of X are p - p_ref, v - v_ref,
-        p_ref(t + k h) - p and R_ref^T, so X @ R gives the body-frame errors, the look-ahead
-        points and the attitude error R_ref^T R together (hot path: few numpy calls)."""
+        Rows of the reference table: p_ref, v_ref, -p_ref(t + k h) and -R_ref^T. Each error
+        vector e (p - p_ref, v - v_ref, p_ref(t + k h) - p, and the rows of R_ref^T) goes to the
+        body frame as the row e R. Plain float arithmetic: at ~30 numbers it beats a dozen small
+        numpy calls, and leaves JSBSim's working set in the caches (hot path)."""
         i = min(self.step_index, self.max_steps)
-        ref = self._ref
-        k2 = 2 + self.config.lookahead
-        x = self._x
-        x[0] = st.pos
-        x[1] = st.vel
-        x[2:k2] = -st.pos
-        x[k2:] = 0.0
-        x -= ref["stack"][i]
-        y = x @ st.rot
-        rates, ref_rates = st.rates.tolist(), ref["rates_list"][i]
-        e_w = [rates[0] - ref_rates[0], rates[1] - ref_rates[1], rates[2] - ref_rates[2]]
-        o = np.empty(self._n_obs, np.float32)
-        n = 3 * k2
-        o[:n] = y[:k2].ravel()
-        o[n:n + 9] = st.rot.ravel()
-        o[n + 9:n + 15] = y[k2:, :2].T.ravel()
-        o[n + 15:n + 18] = e_w
-        o[n + 18:n + 18 + self.n_act] = action  # the action just applied: the next step's previous
+        s = self._ref["stack"][i].ravel().tolist()
+        v = st.values
+        p0, p1, p2 = v[0], v[1], v[2]
+        rot = v[16:25]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        n = 3 * (2 + self.config.lookahead)
+        e = [p0 - s[0], p1 - s[1], p2 - s[2], v[3] - s[3], v[4] - s[4], v[5] - s[5]]
+        for j in range(6, n, 3):
+            e += (-p0 - s[j], -p1 - s[j + 1], -p2 - s[j + 2])
+        e += [-x for x in s[n:n + 9]]  # the rows of R_ref^T
+        y = []
+        for j in range(0, n + 9, 3):
+            a, b, c = e[j], e[j + 1], e[j + 2]
+            y += (a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22)
+        ref_rates = self._ref["rates_list"][i]
+        e_w = [v[10] - ref_rates[0], v[11] - ref_rates[1], v[12] - ref_rates[2]]
+        m = y[n:]  # R_ref^T R, row-major
+        o = [*y[:n], *rot, m[0], m[3], m[6], m[1], m[4], m[7], *e_w, *action]
         if self._rpm_nodes:
             nominal = self.spec_aircraft.nominal_rpm
-            o[n + 18 + self.n_act:] = [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes]
-        np.minimum(o, OBS_BOUND, out=o)  # rotation entries and actions are within +-1 anyway
-        np.maximum(o, -OBS_BOUND, out=o)
-        yl = y.tolist()
-        (px, py, pz), (vx, vy, vz) = yl[0], yl[1]
+            o += [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes]
+        obs = np.array(o, np.float32)
+        np.minimum(obs, OBS_BOUND, out=obs)  # rotation entries and actions are within +-1 anyway
+        np.maximum(obs, -OBS_BOUND, out=obs)
         prev = self.prev_action.tolist()
         terms = {
-            "pos": px * px + py * py + pz * pz, "vel": vx * vx + vy * vy + vz * vz,
+            "pos": y[0] * y[0] + y[1] * y[1] + y[2] * y[2],
+            "vel": y[3] * y[3] + y[4] * y[4] + y[5] * y[5],
             # 1 - <q, q_ref>^2 = 1 - (trace(R_ref^T R) + 1) / 4
-            "att": 0.75 - 0.25 * (yl[k2][0] + yl[k2 + 1][1] + yl[k2 + 2][2]),
+            "att": 0.75 - 0.25 * (m[0] + m[4] + m[8]),
             "rate": e_w[0] * e_w[0] + e_w[1] * e_w[1] + e_w[2] * e_w[2],
             "action": sum(a * a for a in action),
             "smooth": sum((a - b) * (a - b) for a, b in zip(action, prev, strict=True)),
         }
-        return o, terms
+        return obs, terms
 
     def _observation(self) -> np.ndarray:
         return self._observe(self.state, self.prev_action.tolist())[0]
