@@ -32,6 +32,7 @@ from flightrl.train import MetricsLog
 from flightrl.train_discrete import (
     ALT_BAR_M,
     evaluate_discrete,
+    json_safe,
     load_discrete_policy,
     resolve_config,
     train,
@@ -57,17 +58,6 @@ RUNS = {
     "waypoints-dqn": (WPT, "dqn", 20_000, {"gamma": 0.95, "eps_steps": 10_000}),
     "altitude-continuous-ddpg": (ALT, "ddpg", 30_000, {}),
 }
-
-
-def _clean(v):
-    """inf / nan (a crashed episode's RMSE) -> None, so the JSON is strict."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_clean(x) for x in v]
-    return v
 
 
 def bar_reached(ev: dict) -> bool:
@@ -246,7 +236,7 @@ def main(argv=None) -> int:
         doc["runs"].sort(key=lambda x: order.index(x["name"]) if x["name"] in order else 99)
         doc["wall_s"] = sum(x["wall_s"] for x in doc["runs"])
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".json").write_text(json.dumps(_clean(doc), indent=1, default=float) + "\n")
+        out.with_suffix(".json").write_text(json.dumps(json_safe(doc), indent=1) + "\n")
         out.with_suffix(".md").write_text(report(doc))
     return 0
 

@@ -248,7 +248,7 @@ class DiscreteTrainer:
         dqn = t.algo == "dqn"
         if dqn:
             agent = DQN(env.observation_space.shape[0], n_actions, cfg.agent, seed=t.seed)
-            buffer = agent.make_buffer(min(cfg.agent.buffer_size, max(t.steps, cfg.agent.batch_size)))
+            buffer = agent.make_buffer()  # buffer_size, whatever the steps: a resume loads it whole
         else:
             agent = QTable(env.n_states, n_actions, cfg.agent, seed=t.seed)
             model = CountModel(env.n_states, n_actions) if t.algo == "model-vi" else None
@@ -275,7 +275,7 @@ class DiscreteTrainer:
         next_log = step + t.log_every
         next_eval = (step // t.eval_every + 1) * t.eval_every
         next_ckpt = (step // t.checkpoint_every + 1) * t.checkpoint_every
-        old = {s: signal.signal(s, lambda n, f: setattr(self, "_stop", n)) for s in (signal.SIGINT, signal.SIGTERM)}
+        old = self._install_signals()  # Ctrl-C / SIGTERM: checkpoint and stop cleanly
         bar = _progress(t.steps, step, self.progress)
         t0, step0 = time.perf_counter(), step
         try:
@@ -343,6 +343,15 @@ class DiscreteTrainer:
                 "signal": self._stop, "last_eval": last_eval, "best_score": best}
 
     # -------------------------------------------------------------------------------- pieces
+    def _install_signals(self) -> dict:
+        old = {}
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                old[s] = signal.signal(s, lambda n, f: setattr(self, "_stop", n))
+            except ValueError:  # not the main thread (e.g. a sweep's trial)
+                pass
+        return old
+
     def _eval_round(self, step, best, agent, plan_q, mlog, t0) -> tuple[dict, float]:
         cfg, t = self.cfg, self.cfg.train
         if t.algo == "dqn":
@@ -415,6 +424,19 @@ def _table_gap(q_plan: np.ndarray, q_learn: np.ndarray, n: np.ndarray) -> dict:
             "greedy_agree": float(agree.mean()), "visited_pairs": int(seen.sum())}
 
 
+def json_safe(v):
+    """A copy with inf / nan (a crashed episode's RMSE) as None, so the JSON is strict."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if isinstance(v, np.generic):
+        return json_safe(v.item())
+    return v
+
+
 def _postfix(row: dict, ev: dict) -> dict:
     out = {}
     if row.get("ep_return") is not None:
@@ -472,7 +494,6 @@ def eval_cli(policy_path: str, episodes: int, seed: int, out: Path | None) -> in
 
         doc = {"schema": "flightrl.eval-discrete/1", "policy": str(policy_path), "env_id": env_id,
                "env": dataclasses.asdict(env_cfg), "seed": seed, "wall_s": time.perf_counter() - t0, **ev}
-        text = json.dumps(doc, indent=1, default=lambda v: None if isinstance(v, float) else str(v))
-        _atomic_write_bytes(out / "eval.json", text.replace("Infinity", "null").encode())
+        _atomic_write_bytes(out / "eval.json", json.dumps(json_safe(doc), indent=1).encode())
         print(f"results: {out / 'eval.json'}")
     return 0

@@ -209,7 +209,7 @@ def test_dqn_updates_fit_a_fixed_batch_and_target_update_modes():
         for _ in range(150):
             m = agent.update(b)
         assert float(m["loss"]) < 0.3 * before  # terminal targets = rewards: a regression fit
-        diff = sum(float((p - t).abs().sum()) for p, t in zip(agent.q.parameters(), agent.q_target.parameters(), strict=True))
+        diff = sum(float((p - t).detach().abs().sum()) for p, t in zip(agent.q.parameters(), agent.q_target.parameters(), strict=True))
         if mode == "copy":  # 151 updates, copied at 150: one update apart
             assert agent.n_updates == 151 and 0 < float(diff)
         else:
@@ -421,6 +421,12 @@ def test_cli_dqn_trains_a_few_hundred_steps_on_waypoints(tmp_path):
     assert last["updates"] == 150 and np.isfinite(last["loss"]) and last["epsilon"] < 1.0
     assert (run / "policy.pt").is_file() and (run / "checkpoints" / "buffer.npz").is_file()
     assert load_discrete_policy(run / "policy.pt").extra["env_id"] == WPT
+    # resume: networks, optimiser, RNGs and the replay buffer come back; the updates continue
+    assert main(["train", "--resume", str(run), "--steps", "260", "--no-progress"]) == 0
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert any(r["kind"] == "resume" and r["step"] == 200 for r in rows)
+    last = [r for r in rows if r["kind"] == "train"][-1]
+    assert last["step"] == 250 and last["updates"] == 200  # 250 - learning_starts: no restart at 0
 
 
 def test_model_vi_learns_altitude_hold_from_exploratory_data(tmp_path):
