@@ -272,6 +272,15 @@ def policy_env_settings(source: AgentSource) -> dict:
     return {}
 
 
+def _policy_aircraft(source: AgentSource) -> str | None:
+    """The aircraft a policy file was trained on (`extra["aircraft"]`), else None."""
+    if not isinstance(source, os.PathLike):
+        return None
+    from flightrl.agents.ddpg import load_policy
+
+    return (getattr(load_policy(Path(source)), "extra", None) or {}).get("aircraft")
+
+
 def _is_loaded_policy(obj: Any) -> bool:
     spec = getattr(obj, "spec", None)
     return isinstance(spec, Mapping) and "obs_dim" in spec and callable(obj)
@@ -886,6 +895,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"{args.policy}: no such policy file")
     if args.trajectory and not Path(args.trajectory).is_file():
         raise FileNotFoundError(f"{args.trajectory}: no such trajectory file")
+    if args.aircraft is None:  # the aircraft the policy was trained on, else the quadrotor
+        args.aircraft = _policy_aircraft(agent) or "quadrotor"
     if args.only and not args.suite:
         raise ValueError("--only needs --suite")
     episodes = args.episodes or (DEFAULT_SUITE_EPISODES if args.suite else DEFAULT_EPISODES)
@@ -957,7 +968,8 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     what.add_argument("--suite", choices=sorted(SUITES), help="a scripted suite (listed below)")
     p.add_argument("--only", metavar="IDS", default=None,
                    help="with --suite: comma-separated id prefixes to run, e.g. Q0,Q2")
-    p.add_argument("--aircraft", default="quadrotor", help="aircraft name (default %(default)s)")
+    p.add_argument("--aircraft", default=None,
+                   help="aircraft name (default: the policy's own, else quadrotor)")
     p.add_argument("--episodes", type=int, default=None,
                    help=f"episodes per manoeuvre (default {DEFAULT_SUITE_EPISODES} for a suite, "
                         f"{DEFAULT_EPISODES} otherwise)")

@@ -223,3 +223,23 @@ def test_load_actor_checks_the_observation_layout(tmp_path):
     rec = evaluate(good, "hover:duration=0.5", episodes=1)
     assert rec["agent"]["kind"] == "policy" and rec["aggregate"]["n_episodes"] == 1
     assert math.isfinite(rec["episodes"][0]["metrics"]["pos_rmse_m"])
+
+
+def test_cli_flies_a_policy_on_the_aircraft_it_was_trained_on(tmp_path, capsys):
+    """No --aircraft: an rc-heli policy flies the rc-heli (its file says so), not the quadrotor."""
+    from flightrl.agents.ddpg import DDPG, preset
+    from flightrl.envs import FlightEnv
+
+    env = FlightEnv(aircraft="rc-heli")
+    agent = DDPG(env.observation_space.shape[0], env.n_act, preset("td3"), seed=0)
+    path = tmp_path / "heli.pt"
+    agent.save_policy(path, extra={"obs_layout": [list(x) for x in env.obs_layout], "aircraft": "rc-heli"})
+    rc = main(["eval", "--policy", str(path), "--manoeuvre", "hover:duration=1", "--episodes", "1",
+               "--out", str(tmp_path / "out")])
+    assert rc == 0, capsys.readouterr().err
+    result = json.loads((tmp_path / "out" / "eval.json").read_text())
+    assert result["settings"]["aircraft"] == "rc-heli"
+    # an explicit, wrong --aircraft is refused with the layout mismatch, not flown
+    assert main(["eval", "--policy", str(path), "--manoeuvre", "hover:duration=1", "--episodes", "1",
+                 "--aircraft", "quadrotor", "--out", str(tmp_path / "out2")]) == 2
+    assert "observation layout" in capsys.readouterr().err
