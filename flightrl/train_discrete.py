@@ -202,9 +202,17 @@ def load_discrete_policy(path: str | Path):
 def is_discrete_policy(path: str | Path) -> bool:
     """True for a q-table / model-vi / dqn policy file (what `flightrl eval` routes here)."""
     path = Path(path)
-    if path.suffix == ".npz":
-        return True
-    if path.suffix != ".pt" or not path.is_file():
+    if not path.is_file():
+        return False
+    if path.suffix == ".npz":  # a Q-table file states its format (read without pickle)
+        from flightrl.agents.qtable import QTABLE_FORMAT
+
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                return "format" in f.files and str(f["format"]) == QTABLE_FORMAT
+        except Exception:
+            return False
+    if path.suffix != ".pt":
         return False
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)

@@ -401,6 +401,8 @@ def test_cli_q_table_trains_saves_resumes_and_evaluates(tmp_path, capsys):
     assert "hold_rmse_m" in text and "QuadAltitudeDiscrete" in text
     doc = json.loads((out / "eval.json").read_text())
     assert doc["env_id"] == ALT and len(doc["episodes"]) == 2 and doc["env"]["init_z"] == 0.5
+    assert main(["eval", "--policy", str(run / "policy.npz"), "--manoeuvre", "hover"]) == 2
+    assert "discrete-control policy" in capsys.readouterr().err
     # the same controller through the Python API gives the same numbers
     pol = load_discrete_policy(run / "policy.npz")
     ev = evaluate_discrete(pol, ALT, resolve_config(str(run / "config.toml")).env, 2, 0)
