@@ -580,17 +580,17 @@ def _tune_trainable(config: dict) -> None:
     from ray import tune
 
     spec = config["spec"]
-    done = Path(spec["run_dir"]) / "done.json"
-    was_done = done.is_file()
+    # Every report carries every metric a scheduler may ask for (Tune checks): the final one
+    # repeats the last evaluation; a trial without one reports the worst values.
+    last = {k: (-1e9 if mode == "max" else 1e9) for k, mode in METRICS.items()}
 
     def report(step: int, metrics: dict) -> None:
-        tune.report({"step": step, **metrics, "finished": False})
+        last.update(metrics)
+        tune.report({**last, "step": step, "finished": False})
 
     info = run_trial(spec, report)
-    if was_done:
-        tune.report({"step": info.get("step", 0), "finished": True})
-    else:
-        tune.report({"step": info["step"], "finished": True, "bar_reached": info["reached_bar"]})
+    tune.report({**last, "step": info.get("step", 0), "finished": True,
+                 "bar_reached": bool(info.get("reached_bar"))})
 
 
 def _trial_spec(sweep: Sweep, trial: Trial, torch_threads: int) -> dict:

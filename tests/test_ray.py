@@ -158,6 +158,17 @@ def test_parallel_eval_on_ray_equals_serial(local_ray, tmp_path):
     same_as_serial(serial, out)
 
 
+def test_asha_sweep_marks_stopped_trials_done(local_ray, tmp_path):
+    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 450\nat_bar = false\n[scheduler]\nkind = \"asha\"\n"
+                      "grace_steps = 150\n[grid.agent]\nactor_lr = [1e-5, 3e-4, 1e-3]", name="asha")
+    res = main(["sweep", "--config", str(cfg)])
+    assert res == 0
+    done = [json.loads((tmp_path / "logs" / "asha" / f"c0{i}-s0" / "done.json").read_text())
+            for i in range(3)]
+    assert {d["status"] for d in done} <= {"finished", "early-stopped"}
+    assert all(d["step"] in (150, 300, 450) for d in done)
+
+
 def test_schedulers(local_ray, tmp_path):
     from ray.tune.schedulers import ASHAScheduler, MedianStoppingRule
 
