@@ -158,6 +158,20 @@ def test_parallel_eval_on_ray_equals_serial(local_ray, tmp_path):
     same_as_serial(serial, out)
 
 
+def test_a_trial_stops_at_the_bar(local_ray, tmp_path, capsys):
+    # A bar any evaluation meets: the trial ends at its first evaluation, step 150 of 600.
+    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 600\nat_bar = true\n[bar]\npos_rmse_m = 50.0",
+                      name="bar")
+    assert main(["sweep", "--config", str(cfg)]) == 0
+    out = capsys.readouterr().out
+    res = json.loads((tmp_path / "logs" / "bar" / "results.json").read_text())
+    t = res["trials"]["c00-s0"]
+    assert t["status"] == "bar" and t["steps"] == 150 and t["bar_step"] == 150 and t["bar_time_s"] > 0
+    (c,) = res["configs"]
+    assert c["reached_bar"] == 1 and c["steps_to_bar"] == {"median": 150, "worst": 150}
+    assert "1/1" in out and "150 / 150" in out
+
+
 def test_asha_sweep_marks_stopped_trials_done(local_ray, tmp_path):
     cfg = _sweep_file(tmp_path, "[stop]\nsteps = 450\nat_bar = false\n[scheduler]\nkind = \"asha\"\n"
                       "grace_steps = 150\n[grid.agent]\nactor_lr = [1e-5, 3e-4, 1e-3]", name="asha")
