@@ -14,7 +14,7 @@ from flightrl.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 POLICY = ROOT / "policies" / "quad-hover.pt"
-# A policy on a tracking entry and a step entry, 3 seeds each: 6 episodes in 2-seed chunks.
+# A policy on a tracking entry and a step entry, 3 seeds each: 6 episodes in chunks of 1.
 ARGS = ["eval", "--policy", str(POLICY), "--suite", "standard", "--only", "Q0,Q2a", "--episodes", "3",
         "--init", "pos=0.5,att=5"]
 TIMING = {"wall_s", "created", "command"}
@@ -62,11 +62,11 @@ def test_parallel_processes_equal_serial(serial, tmp_path):
 def test_single_manoeuvre_parallel_equals_serial(tmp_path):
     from flightrl.evaluate import _json_safe, evaluate
 
-    kw = dict(episodes=4, seed=7, init={"pos": 0.5})
+    kw = dict(episodes=9, seed=7, init={"pos": 0.5})  # 2 workers: chunks of 2 seeds (and 1)
     a = evaluate("pid", "step:dx=1,hold=2", **kw)
-    b = evaluate("pid", "step:dx=1,hold=2", workers=3, backend="processes", **kw)
+    b = evaluate("pid", "step:dx=1,hold=2", workers=2, backend="processes", **kw)
     # As eval.json has them (NaN -> null: NaN != NaN in a dict comparison)
-    assert _numbers(_json_safe(b)) == _numbers(_json_safe(a)) and b["seeds"] == [7, 8, 9, 10]
+    assert _numbers(_json_safe(b)) == _numbers(_json_safe(a)) and b["seeds"] == list(range(7, 16))
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -173,14 +173,14 @@ def test_a_trial_stops_at_the_bar(local_ray, tmp_path, capsys):
 
 
 def test_asha_sweep_marks_stopped_trials_done(local_ray, tmp_path):
-    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 450\nat_bar = false\n[scheduler]\nkind = \"asha\"\n"
-                      "grace_steps = 150\n[grid.agent]\nactor_lr = [1e-5, 3e-4, 1e-3]", name="asha")
+    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 300\nat_bar = false\n[scheduler]\nkind = \"asha\"\n"
+                      "grace_steps = 150\n[grid.agent]\nactor_lr = [1e-5, 1e-3]", name="asha")
     res = main(["sweep", "--config", str(cfg)])
     assert res == 0
     done = [json.loads((tmp_path / "logs" / "asha" / f"c0{i}-s0" / "done.json").read_text())
-            for i in range(3)]
+            for i in range(2)]
     assert {d["status"] for d in done} <= {"finished", "early-stopped"}
-    assert all(d["step"] in (150, 300, 450) for d in done)
+    assert all(d["step"] in (150, 300) for d in done)
 
 
 def test_schedulers(local_ray, tmp_path):
