@@ -51,6 +51,10 @@ RUNS = {
     "waypoints-q-table": (WPT, "q-table", 20_000, {"explore": "epsilon", "eps_steps": 15_000,
                                                    "eps_final": 0.1, "gamma": 0.95,
                                                    "eta_power": 0.6, "eta_min": 0.05}),
+    # the same with twice the data and epsilon decaying over 30,000 decisions instead of 15,000
+    "waypoints-q-table-40k": (WPT, "q-table", 40_000, {"explore": "epsilon", "eps_steps": 30_000,
+                                                       "eps_final": 0.1, "gamma": 0.95,
+                                                       "eta_power": 0.6, "eta_min": 0.05}),
     "waypoints-model-vi": (WPT, "model-vi", 20_000, {"explore": "epsilon", "eps_steps": 15_000,
                                                      "eps_final": 0.1, "gamma": 0.95,
                                                      "eta_power": 0.6, "eta_min": 0.05,
@@ -71,7 +75,11 @@ def run_discrete(name: str, env_id: str, algo: str, steps: int, agent: dict, log
                            "checkpoint_every": steps}, "agent": agent}
     t0 = time.perf_counter()
     train(overrides=overrides, progress=False)
-    wall = time.perf_counter() - t0
+    return summarize_run(name, env_id, algo, steps, logdir, time.perf_counter() - t0)
+
+
+def summarize_run(name: str, env_id: str, algo: str, steps: int, logdir: Path, wall: float) -> dict:
+    """The summary of a finished run directory: its eval curve and a final 20-episode eval."""
     run = logdir / name
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in rows if r["kind"] == "eval"]
@@ -225,7 +233,7 @@ def main(argv=None) -> int:
             continue
         if (logdir / name).exists():
             raise SystemExit(f"{logdir / name} exists: remove it or pass another --logdir")
-        every = 2_500
+        every = 5_000 if steps > 30_000 else 2_500  # evaluations (10 episodes each)
         print(f"== {name}: {algo} on {env_id}, {steps:,} decisions", file=sys.stderr, flush=True)
         r = run_ddpg(name, steps, logdir, every) if algo == "ddpg" else \
             run_discrete(name, env_id, algo, steps, agent, logdir, every)
