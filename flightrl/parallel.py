@@ -56,7 +56,6 @@ def quiet_ray() -> None:
         "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "1e9",
         "RAY_DEDUP_LOGS": "1",
         "RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO": "0",
-        "RAY_BACKEND_LOG_LEVEL": "error",        # the C++ core's INFO lines on stderr
     }.items():
         os.environ.setdefault(key, value)
     for name in ("ray", "ray.tune", "ray.train", "ray.data", "ray._private", "ray.air"):
