@@ -21,6 +21,15 @@ from flightrl.train_discrete import evaluate_discrete, load_discrete_policy, res
 
 ALT, WPT = "flightrl/QuadAltitudeDiscrete-v0", "flightrl/QuadWaypointsDiscrete-v0"
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Tiny networks: a second thread only adds synchronisation on a busy 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
 # --- a hand-made 3-state MDP -------------------------------------------------------------------
 # P[s, a] over next states; what is missing from 1 is the probability that the episode ends.
 GAMMA = 0.9
@@ -260,6 +269,15 @@ def test_index_observation_mode_passes_check_env(env_id):
         check_env(env.unwrapped)
     assert isinstance(env.observation_space, gym.spaces.Discrete)
     assert env.observation_space.n == env.unwrapped.n_states
+
+
+def test_continuous_collective_altitude_variant_passes_check_env():
+    """The DDPG comparison task: the same altitude env with one continuous collective."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(ALT, actions="continuous")
+        check_env(env.unwrapped)
+    assert env.action_space.shape == (1,)
 
 
 @pytest.mark.parametrize("env_id", sorted(DISCRETE_ENV_IDS))
