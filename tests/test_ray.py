@@ -138,17 +138,6 @@ def test_resume_after_killing_the_driver_skips_the_finished_trial(local_ray, tmp
     assert (d / "c01-s0" / "metrics.jsonl").read_bytes() == before
 
 
-def test_a_failing_trial_is_reported_and_the_exit_code_says_so(local_ray, tmp_path, capsys):
-    # Every key is valid, so the file passes its checks; the trial fails when it starts.
-    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 150", name="fails")
-    cfg.write_text(cfg.read_text().replace("[train]\n", f'[train]\nprefill = "{tmp_path}/none-*.npz"\n'))
-    assert main(["sweep", "--config", str(cfg)]) == 1
-    out, err = capsys.readouterr()
-    assert "c00-s0: FAILED" in err and "no flight logs match this pattern" in out
-    res = json.loads((tmp_path / "logs" / "fails" / "results.json").read_text())
-    assert res["trials"]["c00-s0"]["status"] != "finished" and res["best"] is None
-
-
 def test_parallel_eval_on_ray_equals_serial(local_ray, tmp_path):
     from test_parallel_eval import ARGS, same_as_serial
 
@@ -158,18 +147,22 @@ def test_parallel_eval_on_ray_equals_serial(local_ray, tmp_path):
     same_as_serial(serial, out)
 
 
-def test_a_trial_stops_at_the_bar(local_ray, tmp_path, capsys):
-    # A bar any evaluation meets: the trial ends at its first evaluation, step 150 of 600.
-    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 600\nat_bar = true\n[bar]\npos_rmse_m = 50.0",
-                      name="bar")
-    assert main(["sweep", "--config", str(cfg)]) == 0
-    out = capsys.readouterr().out
+def test_a_trial_stops_at_the_bar_and_a_failing_trial_is_reported(local_ray, tmp_path, capsys):
+    # c00: a bar any evaluation meets, so it ends at its first evaluation, step 150 of 600.
+    # c01: every key is valid, so the file passes its checks, but the trial fails as it starts.
+    cfg = _sweep_file(tmp_path, "[stop]\nsteps = 600\nat_bar = true\n[bar]\npos_rmse_m = 50.0\n"
+                      f'[grid.train]\nprefill = ["", "{tmp_path}/none-*.npz"]', name="bar")
+    assert main(["sweep", "--config", str(cfg)]) == 1  # a trial failed
+    out, err = capsys.readouterr()
     res = json.loads((tmp_path / "logs" / "bar" / "results.json").read_text())
     t = res["trials"]["c00-s0"]
     assert t["status"] == "bar" and t["steps"] == 150 and t["bar_step"] == 150 and t["bar_time_s"] > 0
-    (c,) = res["configs"]
+    c = res["configs"][0]
     assert c["reached_bar"] == 1 and c["steps_to_bar"] == {"median": 150, "worst": 150}
     assert "1/1" in out and "150 / 150" in out
+    assert "c01-s0: FAILED" in err and "FAILED c01-s0" in out and "no flight logs match" in out
+    assert res["trials"]["c01-s0"]["status"] != "finished" and "c01-s0" in res["failed"]
+    assert res["best"]["trial"] == "c00-s0"
 
 
 def test_asha_sweep_marks_stopped_trials_done(local_ray, tmp_path):
