@@ -53,7 +53,8 @@ A configuration is one point of [grid] x [random]; it runs once per seed. Trials
 threads (at least 1), so torch threads x concurrent trials <= the CPUs Ray was given; Ray also
 reserves CPUs / concurrency for each trial.
 
-Resume: `--resume` continues an interrupted sweep. A trial that finished (or was stopped by the
+Resume: `--resume` continues an interrupted sweep (Ctrl-C stops it, prints the table so far
+and exits with 130; a failed trial gives exit code 1). A trial that finished (or was stopped by the
 scheduler) left `done.json` in its run directory and is not run again; an unfinished one resumes
 from its last checkpoint (`flightrl train --resume`). The trial list is stored in `sweep.json`:
 a sweep file that no longer gives the same trials is refused.
@@ -814,7 +815,10 @@ def _error_line(lines: list[str]) -> str:
 def _cmd_sweep(args) -> int:
     res = run_sweep(args.config, address=args.address, max_concurrent=args.max_concurrent,
                     resume=args.resume, cpus=args.cpus)
-    return 1 if res.get("failed") else 0
+    if res.get("failed"):
+        return 1
+    unfinished = [t for t in res["trials"].values() if t["status"] not in ("finished", "bar", "early-stopped")]
+    return 130 if unfinished else 0  # interrupted (Ctrl-C): --resume continues it
 
 
 __all__ = ["load_sweep", "run_sweep", "run_trial", "results_table", "trial_summary"]
