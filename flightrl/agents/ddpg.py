@@ -247,7 +247,37 @@ def _adam(params, lr: float) -> torch.optim.Adam:
 
 
 # --- agent -------------------------------------------------------------------------------------
-class DDPG:
+class UpdateSchedule:
+    """``train_step`` for off-policy agents (DDPG here, DQN in `flightrl.agents.dqn`): the agent
+    has ``cfg.gradient_steps``, ``cfg.learning_starts``, ``cfg.batch_size``, ``sample_rng``,
+    ``update(batch)`` and ``last_td_abs``."""
+
+    def train_step(self, buffer: ReplayBuffer, env_steps: int) -> dict[str, torch.Tensor] | None:
+        """Run the updates owed at global env step ``env_steps`` under the UTD ratio.
+
+        Updates owed so far = floor(gradient_steps * (env_steps - learning_starts)); this call runs
+        the ones not yet run (so 0.5 gives one update every 2 env steps, 4 gives 4 per step, and a
+        trainer that calls every K steps gets them in a burst). Updates priorities if prioritised.
+        Returns the last update's metrics, or None if none ran.
+        """
+        self.env_step = env_steps
+        owed = math.floor(
+            self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9
+        )
+        if len(buffer) < self.cfg.batch_size:  # too little data: skip (no burst later)
+            self._sched_updates = owed
+            return None
+        metrics = None
+        while self._sched_updates < owed:
+            batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
+            metrics = self.update(batch)
+            if buffer.prioritized:
+                buffer.update_priorities(batch.indices, self.last_td_abs)
+            self._sched_updates += 1
+        return metrics
+
+
+class DDPG(UpdateSchedule):
     """DDPG / TD3 agent. Actions are in [-1, 1]; obs is a float vector.
 
     Reproducible: networks are initialised from ``seed`` (without touching torch's global RNG),
@@ -429,30 +459,6 @@ class DDPG:
             clip_grad_norm_(grads, self.cfg.max_grad_norm)
         self.actor_opt.apply(grads)
         return actor_loss.detach()
-
-    def train_step(self, buffer: ReplayBuffer, env_steps: int) -> dict[str, torch.Tensor] | None:
-        """Run the updates owed at global env step ``env_steps`` under the UTD ratio.
-
-        Updates owed so far = floor(gradient_steps * (env_steps - learning_starts)); this call runs
-        the ones not yet run (so 0.5 gives one update every 2 env steps, 4 gives 4 per step, and a
-        trainer that calls every K steps gets them in a burst). Updates priorities if prioritised.
-        Returns the last update's metrics, or None if none ran.
-        """
-        self.env_step = env_steps
-        owed = math.floor(
-            self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9
-        )
-        if len(buffer) < self.cfg.batch_size:  # too little data: skip (no burst later)
-            self._sched_updates = owed
-            return None
-        metrics = None
-        while self._sched_updates < owed:
-            batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
-            metrics = self.update(batch)
-            if buffer.prioritized:
-                buffer.update_priorities(batch.indices, self.last_td_abs)
-            self._sched_updates += 1
-        return metrics
 
     # --- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import math
 import os
 from dataclasses import dataclass
 
@@ -30,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from flightrl.agents.ddpg import ACTIVATIONS, EnsembleLinear, _adam, polyak_
+from flightrl.agents.ddpg import ACTIVATIONS, EnsembleLinear, UpdateSchedule, _adam, polyak_
 from flightrl.agents.qtable import linear_epsilon
 from flightrl.agents.replay import Batch, ReplayBuffer
 
@@ -111,7 +110,7 @@ class QNets(nn.Module):
         return self.net(obs)
 
 
-class DQN:
+class DQN(UpdateSchedule):
     """DQN agent: acting, targets, updates, checkpoints and policy export."""
 
     def __init__(self, obs_dim: int, n_actions: int, cfg: DQNConfig | None = None, seed: int = 0,
@@ -200,22 +199,6 @@ class DQN:
         td = (q - yy).detach()
         self.last_td_abs = td.abs().mean(0)
         return {"loss": loss.detach(), "q_mean": q.detach().mean(), "td_abs": self.last_td_abs.mean()}
-
-    def train_step(self, buffer: ReplayBuffer, env_steps: int) -> dict[str, torch.Tensor] | None:
-        """The updates owed at env step `env_steps` (gradient_steps per step after learning_starts)."""
-        self.env_step = env_steps
-        owed = math.floor(self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9)
-        if len(buffer) < self.cfg.batch_size:
-            self._sched_updates = owed
-            return None
-        metrics = None
-        while self._sched_updates < owed:
-            batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
-            metrics = self.update(batch)
-            if buffer.prioritized:
-                buffer.update_priorities(batch.indices, self.last_td_abs)
-            self._sched_updates += 1
-        return metrics
 
     # --- checkpoints and export ----------------------------------------------------------------
     def state_dict(self) -> dict:
