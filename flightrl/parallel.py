@@ -76,6 +76,8 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
         return False
     kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False,
                                   logging_level=logging.ERROR, configure_logging=True)
+    if address:
+        _check_reachable(address)
     try:
         if address:
             ray.init(address=address, **kwargs)
@@ -87,6 +89,22 @@ def start_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
         raise ValueError(f"cannot start or join {where}: {msg}") from None
     quiet_ray()  # ray.init reconfigures its loggers
     return True
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """ValueError if a host:port (or ray://host:port) address does not accept connections:
+    Ray itself retries an unreachable address for minutes, printing warnings."""
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return  # "auto", "local" or a form Ray resolves itself
+    import socket
+
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ValueError(f"cannot reach the Ray cluster at {address!r}: {e.strerror or e} "
+                         "(is `ray start --head` running there, and the port open?)") from None
 
 
 def ray_cpus() -> int:

@@ -94,6 +94,14 @@ def test_without_ray_the_ray_backend_says_how_to_install(tmp_path, capsys, monke
                  "--out", str(tmp_path), "--workers", "2"]) == 0
 
 
+def test_unreachable_cluster_is_a_quick_one_line_error(tmp_path, capsys):
+    rc = main(["eval", "--controller", "pid", "--manoeuvre", "hover:duration=1", "--episodes", "2",
+               "--out", str(tmp_path), "--workers", "2", "--address", "127.0.0.1:1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert "cannot reach the Ray cluster at '127.0.0.1:1'" in err or 'pip install "flightrl[ray]"' in err
+
+
 def test_bad_policy_fails_before_any_worker(tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a policy")
