@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -74,7 +75,8 @@ def main() -> None:
     lines = [
         "# Env throughput vs raw JSBSim", "",
         f"Command: `{cmd}`  ", f"Machine: {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()}; medians of {args.repeats} repeats.", "",
+        f"Python {platform.python_version()}; medians of {args.repeats} repeats; load average "
+        f"{os.getloadavg()[0]:.1f} at the end.", "",
         "| aircraft | sim Hz | substeps | env steps/s | raw fdm.run()/s | ratio (median, min-max) | env reset ms | reset_to_ic ms |",
         "|---|---|---|---|---|---|---|---|",
     ]

@@ -28,8 +28,10 @@ class _WorkerError(RuntimeError):
     pass
 
 
-def _serve(conn, env_fns: list[Callable[[], gym.Env]]) -> None:
+def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list) -> None:
     """Worker loop: own a SyncVectorEnv and answer (command, data) requests."""
+    for end in parent_ends:  # inherited by fork: while open here, a dead trainer gives no EOF
+        end.close()
     envs = None
     try:
         envs = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
@@ -94,10 +96,11 @@ class WorkerVectorEnv:
             ctx = mp.get_context("fork" if os.name != "nt" else "spawn")
             for chunk in chunks:
                 parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(child, [env_fns[i] for i in chunk]), daemon=True)
+                self._conns.append(parent)
+                proc = ctx.Process(target=_serve, args=(child, [env_fns[i] for i in chunk], self._conns),
+                                   daemon=True)
                 proc.start()
                 child.close()
-                self._conns.append(parent)
                 self._procs.append(proc)
             self._receive()  # each worker built its envs
         self._pending = None

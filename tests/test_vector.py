@@ -63,3 +63,40 @@ def test_an_env_that_fails_to_build_is_reported():
 
     with pytest.raises(RuntimeError, match="zeppelin"):
         WorkerVectorEnv([broken], workers=1)
+
+
+def test_workers_exit_when_the_trainer_is_killed():
+    """A SIGKILLed trainer must not leave its env workers behind (they once waited forever: each
+    held an inherited copy of its own pipe's trainer end, so it never saw EOF)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import sys, time\n"
+        "from flightrl.envs.flight_env import FlightEnv\n"
+        "from flightrl.vector import WorkerVectorEnv\n"
+        "envs = WorkerVectorEnv([FlightEnv] * 3, workers=2)\n"
+        "print(*[p.pid for p in envs._procs], flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    pids = [int(x) for x in proc.stdout.readline().split()]
+    assert len(pids) == 2
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{pid}/stat") as f:  # a zombie waiting for init to reap it is gone too
+            return f.read().split(") ")[1][0] != "Z"
+
+    deadline = time.monotonic() + 20
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids)
