@@ -222,18 +222,16 @@ class Critics(nn.Module):
             layers.append(ACTIVATIONS[cfg.activation]())
         layers.append(EnsembleLinear(n, sizes[-1], 1))
         self.net = nn.Sequential(*layers)
+        self._per_member = tuple(isinstance(x, (EnsembleLinear, EnsembleLayerNorm)) for x in layers)
 
     def forward(
         self, obs: torch.Tensor, action: torch.Tensor, members: slice | None = None
     ) -> torch.Tensor:
         """Q values (N, B) of critics ``members`` (default all; ``slice(0, 1)`` = Q_1 only)."""
         x = torch.cat([obs, action], dim=-1)
-        for layer in self.net:
-            x = (
-                layer(x, members)
-                if isinstance(layer, (EnsembleLinear, EnsembleLayerNorm))
-                else layer(x)
-            )
+        # layer.forward, not layer(): Module.__call__'s hook machinery cost ~40% of this forward
+        for layer, per_member in zip(self.net, self._per_member, strict=True):
+            x = layer.forward(x, members) if per_member else layer.forward(x)
         return x.squeeze(-1)
 
 
