@@ -4,9 +4,11 @@
                                      [--repeats 3]
 
 Both learners: QuadHover-v0 (the default training env), TD3, the same hidden sizes, batch 256,
-one gradient step per env transition (UTD 1), 2 environments, 1 torch thread. SB3 gets its
-SubprocVecEnv (the same two worker processes flightrl's AsyncVectorEnv uses) with
-train_freq=1 and gradient_steps=2 per vector step, i.e. also one update per transition.
+one gradient step per env transition (UTD 1), 2 environments, 1 torch thread. flightrl runs its
+default collection (both envs in one worker process, `train.env_workers = 1`). SB3 runs
+train_freq=1 and gradient_steps=2 per vector step, i.e. also one update per transition, with both
+of its vector envs, SubprocVecEnv (one process per env) and DummyVecEnv (in-process); the ratio
+is taken against the faster of the two in each repeat.
 Throughput is counted over the learning phase only (from `learning_starts` to `steps`), from
 timestamps taken inside each run. Also reports the update cost (ms) of each learner on a fixed
 batch. Results: bench/results/train_throughput.{md,json}.
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -47,12 +50,12 @@ def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int) -> float
     return (last - first) / (stamps[last] - stamps[first])
 
 
-def sb3_sps(steps: int, starts: int, hidden: list[int], seed: int) -> float:
+def sb3_sps(steps: int, starts: int, hidden: list[int], seed: int, vec: str = "subproc") -> float:
     import gymnasium as gym
     from stable_baselines3 import TD3
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from flightrl.train import DEFAULT_CONFIG
 
@@ -63,7 +66,8 @@ def sb3_sps(steps: int, starts: int, hidden: list[int], seed: int) -> float:
 
         return gym.make("flightrl/QuadHover-v0", **env_kwargs)
 
-    venv = make_vec_env(make, n_envs=2, seed=seed, vec_env_cls=SubprocVecEnv)
+    venv = make_vec_env(make, n_envs=2, seed=seed,
+                        vec_env_cls=SubprocVecEnv if vec == "subproc" else DummyVecEnv)
 
     class Stamp(BaseCallback):
         def __init__(self):
@@ -128,28 +132,39 @@ def main() -> None:
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args()
     torch.set_num_threads(1)
-    ours, theirs = [], []
-    for r in range(args.repeats):  # interleaved, so drifting machine load hits both alike
+    ours, subproc, dummy = [], [], []
+    for r in range(args.repeats):  # interleaved, so drifting machine load hits all alike
         ours.append(flightrl_sps(args.steps, args.learning_starts, args.hidden, r))
-        theirs.append(sb3_sps(args.steps, args.learning_starts, args.hidden, r))
-        print(f"repeat {r}: flightrl {ours[-1]:.0f} steps/s, sb3 {theirs[-1]:.0f} steps/s", file=sys.stderr)
+        subproc.append(sb3_sps(args.steps, args.learning_starts, args.hidden, r, "subproc"))
+        dummy.append(sb3_sps(args.steps, args.learning_starts, args.hidden, r, "dummy"))
+        print(f"repeat {r}: flightrl {ours[-1]:.0f} steps/s, sb3 subproc {subproc[-1]:.0f}, "
+              f"dummy {dummy[-1]:.0f}", file=sys.stderr)
     upd = update_ms(args.hidden)
-    ratios = [a / b for a, b in zip(ours, theirs, strict=True)]
+    best = [max(a, b) for a, b in zip(subproc, dummy, strict=True)]
+    ratios = [a / b for a, b in zip(ours, best, strict=True)]
     res = {
         "command": "python " + " ".join(sys.argv), "hidden": args.hidden, "steps": args.steps,
-        "learning_starts": args.learning_starts, "flightrl_sps": ours, "sb3_sps": theirs,
-        "ratio_median": statistics.median(ratios), **upd,
+        "learning_starts": args.learning_starts, "flightrl_sps": ours, "sb3_subproc_sps": subproc,
+        "sb3_dummy_sps": dummy, "ratio_median": statistics.median(ratios), "load_avg": os.getloadavg(),
+        **upd,
     }
+
+    def row(name, xs, ms=""):
+        return f"| {name} | {statistics.median(xs):.0f} | {', '.join(f'{x:.0f}' for x in xs)} | {ms} |"
+
     lines = [
         "# Training throughput: flightrl TD3 vs stable-baselines3 TD3", "",
         f"Command: `{res['command']}`  ",
-        f"Machine: {platform.machine()}, 2 cores shared, torch {torch.__version__}, 1 thread; "
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, 1 thread; "
         f"QuadHover-v0, hidden {args.hidden}, batch 256, UTD 1, 2 envs; learning phase "
-        f"{args.learning_starts}-{args.steps} steps; {args.repeats} interleaved repeats.", "",
+        f"{args.learning_starts}-{args.steps} steps; {args.repeats} interleaved repeats; load "
+        f"average at the end {res['load_avg'][0]:.1f}.", "",
         "| learner | steps/s (median) | all repeats | update ms (median) |", "|---|---|---|---|",
-        f"| flightrl | {statistics.median(ours):.0f} | {', '.join(f'{x:.0f}' for x in ours)} | {upd['flightrl_update_ms']:.2f} |",
-        f"| SB3 TD3 | {statistics.median(theirs):.0f} | {', '.join(f'{x:.0f}' for x in theirs)} | {upd['sb3_update_ms']:.2f} |",
-        "", f"**Ratio flightrl / SB3: {res['ratio_median']:.2f}x** (median of per-repeat ratios; target >= 2x).",
+        row("flightrl (1 env worker)", ours, f"{upd['flightrl_update_ms']:.2f}"),
+        row("SB3 TD3, SubprocVecEnv", subproc, f"{upd['sb3_update_ms']:.2f}"),
+        row("SB3 TD3, DummyVecEnv", dummy, f"{upd['sb3_update_ms']:.2f}"),
+        "", f"**Ratio flightrl / best SB3: {res['ratio_median']:.2f}x** (median of per-repeat ratios "
+        "against the faster SB3 vector env; target >= 2x).",
     ]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
