@@ -81,11 +81,11 @@ from typing import Any
 
 import numpy as np
 
+from flightrl import atomic
 from flightrl.config import load_toml, merge
 from flightrl.train import (
     TrainConfig,
     Trainer,
-    _atomic_write_bytes,
     _score,
     resolve_config,
 )
@@ -517,8 +517,8 @@ def write_results(sweep: Sweep, failed: dict[str, str] | None = None) -> dict:
         shutil.copyfile(res["best"]["policy"], d / ".best_policy.pt.tmp")
         os.replace(d / ".best_policy.pt.tmp", d / "best_policy.pt")
         res["best"]["exported"] = str(d / "best_policy.pt")
-    _atomic_write_bytes(d / "results.json", (json.dumps(res, indent=1) + "\n").encode())
-    _atomic_write_bytes(d / "results.md", format_results(res, markdown=True).encode())
+    atomic.write_bytes(d / "results.json", (json.dumps(res, indent=1) + "\n").encode())
+    atomic.write_bytes(d / "results.md", format_results(res, markdown=True).encode())
     return res
 
 
@@ -572,7 +572,7 @@ def run_trial(spec: dict, report=None) -> dict:
         raise RuntimeError(f"trial {run_dir.name} was interrupted by signal {summary['signal']}")
     info = {"status": status, "step": summary["step"], "reached_bar": trainer.reached_bar,
             "finished_at": time.time(), "resumed": resume}
-    _atomic_write_bytes(done, (json.dumps(info) + "\n").encode())
+    atomic.write_bytes(done, (json.dumps(info) + "\n").encode())
     return info
 
 
@@ -625,7 +625,7 @@ def _prepare_dir(sweep: Sweep, resume: bool) -> None:
     if resume:
         raise ValueError(f"--resume: no sweep to resume in {d} (no sweep.json); run without --resume")
     d.mkdir(parents=True, exist_ok=True)
-    _atomic_write_bytes(record_path, (json.dumps(record, indent=1) + "\n").encode())
+    atomic.write_bytes(record_path, (json.dumps(record, indent=1) + "\n").encode())
     shutil.copyfile(sweep.path, d / "sweep.toml")
 
 
@@ -682,7 +682,7 @@ def _progress_callback(sweep: Sweep, n_total: int, n_done_before: int):
                           "reached_bar": bool(last.get("bar_reached")), "finished_at": time.time(),
                           "scheduler": sweep.scheduler.kind}
                 run_dir.mkdir(parents=True, exist_ok=True)
-                _atomic_write_bytes(run_dir / "done.json", (json.dumps(marker) + "\n").encode())
+                atomic.write_bytes(run_dir / "done.json", (json.dumps(marker) + "\n").encode())
                 self._line(f"{name}: stopped early by {sweep.scheduler.kind} at step {marker['step']:,}")
             else:
                 self._line(f"{name}: finished at step {last.get('step', 0):,}"

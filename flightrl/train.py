@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import io
 import json
 import math
 import os
@@ -39,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
 from flightrl.config import load_toml, merge, to_toml
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
@@ -149,29 +149,6 @@ def policy_env_settings(env: EnvConfig) -> dict:
 
 
 # ------------------------------------------------------------------------------------ files
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Temp file, fsync, rename. On failure (disk full, read-only) the temp file is removed,
-    `path` is untouched and the OSError names it."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise OSError(f"cannot write {path}: {e.strerror or e}") from None
-
-
-def _atomic_torch_save(obj, path: Path) -> None:
-    # Serialised in memory first: torch.save into a file on a full disk fails with a cryptic
-    # RuntimeError ("unexpected pos") and leaves a half-written temp file.
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    _atomic_write_bytes(path, buf.getvalue())
-
-
 def _sweep_temp_files(*dirs: Path) -> None:
     """Remove `*.tmp<pid>` files left by a killed process (never read: resume uses final names)."""
     for d in dirs:
@@ -297,7 +274,7 @@ class Trainer:
             raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
         _sweep_temp_files(self.run_dir, self.ckpt_dir)
         if not self.resume:
-            _atomic_write_bytes(self.run_dir / "config.toml", to_toml(self.cfg).encode() + b"\n")
+            atomic.write_bytes(self.run_dir / "config.toml", to_toml(self.cfg).encode() + b"\n")
 
     def run(self) -> dict:
         cfg, t = self.cfg, self.cfg.train
@@ -522,7 +499,7 @@ class Trainer:
             "buffer_capacity": buffer.capacity,
             "obs_layout": self.obs_layout, "config_toml": to_toml(self.cfg),
         }
-        _atomic_torch_save(ckpt, self.ckpt_dir / "last.pt")
+        atomic.torch_save(ckpt, self.ckpt_dir / "last.pt")
         for old in self.ckpt_dir.glob("buffer-*.npz"):
             if old.name != buf_name:
                 old.unlink(missing_ok=True)

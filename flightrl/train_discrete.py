@@ -38,6 +38,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from flightrl import atomic
 from flightrl.agents.dqn import DQN, DQNConfig, load_dqn_policy
 from flightrl.agents.model_vi import CountModel
 from flightrl.agents.qtable import QTable, QTableConfig
@@ -247,7 +248,7 @@ class DiscreteTrainer:
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
 
     def run(self) -> dict:
-        from flightrl.train import MetricsLog, _atomic_torch_save, _atomic_write_bytes, _progress
+        from flightrl.train import MetricsLog, _progress
 
         cfg, t = self.cfg, self.cfg.train
         torch.set_num_threads(t.torch_threads)
@@ -268,7 +269,7 @@ class DiscreteTrainer:
                 plan_q = model.solve(cfg.agent.gamma, cfg.agent.q_init, cfg.agent.vi_tol, cfg.agent.vi_max_iter)[0]
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         if not self.resume:
-            _atomic_write_bytes(self.run_dir / "config.toml", cfg.to_toml().encode() + b"\n")
+            atomic.write_bytes(self.run_dir / "config.toml", cfg.to_toml().encode() + b"\n")
         mlog = MetricsLog(self.run_dir / "metrics.jsonl")
         if self.resume:
             mlog.write("resume", step)
@@ -337,14 +338,14 @@ class DiscreteTrainer:
                     bar.set_postfix(_postfix({}, last_eval), refresh=False)
                 if step >= next_ckpt:
                     next_ckpt += t.checkpoint_every
-                    self._checkpoint(agent, buffer if dqn else model, step, best, episodes, _atomic_torch_save)
+                    self._checkpoint(agent, buffer if dqn else model, step, best, episodes, atomic.torch_save)
                     mlog.write("checkpoint", step)
         finally:
             bar.close()
             env.close()
             for s, h in old.items():
                 signal.signal(s, h)
-        self._checkpoint(agent, buffer if dqn else model, step, best, episodes, _atomic_torch_save)
+        self._checkpoint(agent, buffer if dqn else model, step, best, episodes, atomic.torch_save)
         mlog.write("checkpoint", step, final=True)
         mlog.close()
         return {"step": step, "wall_s": time.perf_counter() - t0, "interrupted": self._stop is not None,
@@ -498,10 +499,9 @@ def eval_cli(policy_path: str, episodes: int, seed: int, out: Path | None) -> in
         print(f"  {k:20s} {v:.4g}" if isinstance(v, float) else f"  {k:20s} {v}")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        from flightrl.train import _atomic_write_bytes
 
         doc = {"schema": "flightrl.eval-discrete/1", "policy": str(policy_path), "env_id": env_id,
                "env": dataclasses.asdict(env_cfg), "seed": seed, "wall_s": time.perf_counter() - t0, **ev}
-        _atomic_write_bytes(out / "eval.json", json.dumps(json_safe(doc), indent=1).encode())
+        atomic.write_bytes(out / "eval.json", json.dumps(json_safe(doc), indent=1).encode())
         print(f"results: {out / 'eval.json'}")
     return 0

@@ -471,7 +471,7 @@ def test_policy_and_metrics_writes_to_a_full_device_name_the_file(tmp_path):
     agent = DDPG(43, 4, DDPGConfig(hidden=(8,)))
     good = tmp_path / "policy.pt"
     agent.save_policy(good)
-    (tmp_path / f"policy.pt.tmp{os.getpid()}").symlink_to("/dev/full")
+    (tmp_path / f".policy.pt.tmp{os.getpid()}").symlink_to("/dev/full")
     with pytest.raises(OSError, match=rf"cannot write {good}: No space left on device"):
         agent.save_policy(good)
     load_policy(good)  # the old one is intact

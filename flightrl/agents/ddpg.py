@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import io
 import math
 import os
 from dataclasses import dataclass
@@ -36,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from flightrl import atomic
 from flightrl.agents.noise import GaussianNoise, OUNoise, sigma_at
 from flightrl.agents.optim import FastAdam, clip_grad_norm_
 from flightrl.agents.replay import Batch, ReplayBuffer
@@ -535,18 +535,7 @@ class DDPG(UpdateSchedule):
             "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
             "extra": extra or {},
         }
-        path = os.fspath(path)
-        tmp = f"{path}.tmp{os.getpid()}"
-        buf = io.BytesIO()  # in memory first: torch.save on a full disk fails cryptically
-        torch.save(payload, buf)
-        try:
-            with open(tmp, "wb") as f:
-                f.write(buf.getvalue())
-            os.replace(tmp, path)
-        except OSError as e:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise OSError(f"cannot write {path}: {e.strerror or e}") from None
+        atomic.torch_save(payload, path)
 
 
 @torch.no_grad()

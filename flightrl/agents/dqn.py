@@ -20,7 +20,6 @@ The N networks run as one batched matmul per layer (`EnsembleLinear` from ddpg.p
 from __future__ import annotations
 
 import dataclasses
-import io
 import os
 from dataclasses import dataclass
 
@@ -29,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from flightrl import atomic
 from flightrl.agents.ddpg import ACTIVATIONS, EnsembleLinear, UpdateSchedule, _adam, polyak_
 from flightrl.agents.qtable import linear_epsilon
 from flightrl.agents.replay import Batch, ReplayBuffer
@@ -237,19 +237,7 @@ class DQN(UpdateSchedule):
         payload = {"format": DQN_POLICY_FORMAT, "spec": self.spec(),
                    "state_dict": {k: v.detach().cpu().clone() for k, v in self.q.state_dict().items()},
                    "extra": extra or {}}
-        buf = io.BytesIO()
-        torch.save(payload, buf)
-        path = os.fspath(path)
-        tmp = f"{path}.tmp{os.getpid()}"
-        try:
-            with open(tmp, "wb") as f:
-                f.write(buf.getvalue())
-            os.replace(tmp, path)
-        except OSError as e:
-            raise OSError(f"cannot write {path}: {e.strerror or e}") from None
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic.torch_save(payload, path)
 
 
 class DQNPolicy:

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightrl import atomic
+
 QTABLE_FORMAT = "flightrl-qtable-v1"
 
 
@@ -173,17 +175,5 @@ def _json_default(v):
 
 
 def atomic_savez(path: str | os.PathLike, arrays: dict) -> None:
-    """np.savez to a temp file in the same folder, fsync, os.replace; OSError names the file."""
-    path = os.fspath(path)
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OSError(f"cannot write {path}: {e.strerror or e}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    """np.savez, atomically (`flightrl.atomic`); OSError names the file."""
+    atomic.write(path, lambda f: np.savez(f, **arrays))

@@ -23,6 +23,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from flightrl import atomic
+
 _FORMAT = "flightrl-replay-v1"
 
 
@@ -385,18 +387,7 @@ class ReplayBuffer:
         }
         if self.tree is not None:
             arrays["priorities"] = self.tree.leaves[: n * self.n_envs].copy()
-        tmp = f"{path}.tmp{os.getpid()}"
-        try:
-            with open(tmp, "wb") as f:
-                np.savez(f, **arrays)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except OSError as e:  # disk full / read-only: name the file (numpy's error does not)
-            raise OSError(f"cannot write {path}: {e.strerror or e}") from None
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic.write(path, lambda f: np.savez(f, **arrays))  # streamed: no second copy in memory
 
     def load(self, path: str | os.PathLike) -> None:
         """Load a file written by :meth:`save` into this (same-shaped) buffer.
