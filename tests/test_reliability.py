@@ -823,6 +823,7 @@ BAD_CONFIGS = [
     ("[train]\nbuffer_size = 0\n", "buffer_size"),
     ("[train]\nlogdir = 5\n", "train.logdir"),
     ("[train]\ntorch_threads = 0\n", "torch_threads"),
+    ("[train]\nenv_workers = -1\n", "env_workers"),
     ("[train]\ncurriculum_start = 0\n", "curriculum_start"),
     ("[train]\neval_manoeuvre = \"loop\"\n", "'loop'"),  # was: failed at the first eval
     ("[agent]\nhidden = \"64\"\n", "agent.hidden"),
