@@ -83,6 +83,8 @@ def test_presets():
         ("gradient_steps", 0.0, "gradient_steps"),
         ("policy_delay", 0, "policy_delay"),
         ("sigma_schedule", "cosine", "sigma_schedule"),
+        ("caps_temporal", -1.0, "caps"),
+        ("caps_sigma", 0.0, "caps"),
         ("noise", "pink", "noise"),
         ("hidden", (), "hidden"),
     ],
@@ -223,6 +225,39 @@ def test_actor_step_leaves_the_critic_update_untouched():
         assert p.requires_grad and p.grad is None  # gradients go straight to the optimiser
         assert torch.equal(p, q)
     assert not all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), twin.actor.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("term", ["caps_temporal", "caps_spatial"])
+def test_caps_terms_make_the_actor_smoother(term):
+    """With a flat critic (constant Q) only the CAPS term moves the actor: its output difference
+    between s and s' (temporal) or s and s + noise (spatial) must shrink; without it, nothing moves."""
+    b = random_batch(seed=3)
+
+    def spread(agent: DDPG) -> float:
+        with torch.no_grad():
+            other = b.next_obs if term == "caps_temporal" else b.obs + 0.3 * torch.randn(b.obs.shape)
+            return float((agent.actor(b.obs) - agent.actor(other)).square().sum(-1).mean())
+
+    plain = DDPG(OBS, ACT, preset("ddpg"))
+    smooth = DDPG(OBS, ACT, preset("ddpg", **{term: 1.0, "caps_sigma": 0.3}))
+    for agent in (plain, smooth):
+        set_constant_q(agent.critic, [0.0])
+        set_constant_q(agent.critic_target, [0.0])
+    torch.manual_seed(0)
+    before = spread(smooth)
+    actor0 = [p.clone() for p in plain.actor.parameters()]
+    for _ in range(200):
+        plain._actor_step(b.obs, b.next_obs)
+        smooth._actor_step(b.obs, b.next_obs)
+    assert all(torch.equal(p, q) for p, q in zip(plain.actor.parameters(), actor0, strict=True))
+    torch.manual_seed(0)
+    assert spread(smooth) < 0.2 * before
+
+
+def test_caps_leaves_the_reported_actor_loss_as_minus_q():
+    agent = DDPG(OBS, ACT, preset("ddpg", caps_temporal=5.0, caps_spatial=5.0))
+    set_constant_q(agent.critic, [2.5])
+    assert float(agent._actor_step(random_batch().obs, random_batch(seed=1).obs)) == pytest.approx(-2.5)
 
 
 def test_fast_adam_matches_torch_adam_bit_for_bit_through_a_checkpoint():

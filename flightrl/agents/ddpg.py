@@ -74,6 +74,13 @@ class DDPGConfig:
     target_noise_clip: float = 0.5
     gradient_steps: float = 1.0  # updates per env step (UTD ratio); 0.5 = one per 2 steps
     learning_starts: int = 25_000  # uniform random actions and no updates before this step
+    # CAPS action smoothness (Mysore et al. 2021): the actor loss -Q(s, pi(s)) gains
+    # caps_temporal * |pi(s) - pi(s')|^2 + caps_spatial * |pi(s) - pi(s + eps)|^2, eps ~ N(0,
+    # caps_sigma^2) in observation units, squared norms over the action, in Q's units. 0 = off.
+    # s' is the batch's next observation (k steps on with n-step returns).
+    caps_temporal: float = 0.0
+    caps_spatial: float = 0.0
+    caps_sigma: float = 0.05
     # exploration
     noise: str = "gaussian"  # gaussian | ou
     sigma_init: float = 0.1
@@ -121,6 +128,10 @@ class DDPGConfig:
             ),
             (self.gradient_steps > 0, "gradient_steps must be > 0"),
             (self.learning_starts >= 0, "learning_starts must be >= 0"),
+            (
+                min(self.caps_temporal, self.caps_spatial) >= 0 and self.caps_sigma > 0,
+                "caps_temporal and caps_spatial must be >= 0 and caps_sigma > 0",
+            ),
             (self.noise in ("gaussian", "ou"), "noise must be 'gaussian' or 'ou'"),
             (self.sigma_init >= 0 and self.sigma_final >= 0, "sigma_init/sigma_final must be >= 0"),
             (
@@ -442,7 +453,7 @@ class DDPG(UpdateSchedule):
         self.n_updates += 1
 
         if self.n_updates % cfg.policy_delay == 0:
-            self._actor_loss = self._actor_step(batch.obs)
+            self._actor_loss = self._actor_step(batch.obs, batch.next_obs)
             for target, source in self._polyak_pairs:
                 polyak_(target, source, cfg.tau)
 
@@ -455,15 +466,24 @@ class DDPG(UpdateSchedule):
             "td_abs": self.last_td_abs.mean(),
         }
 
-    def _actor_step(self, obs: torch.Tensor) -> torch.Tensor:
-        """Ascend Q_1 (n_critics <= 2) or the ensemble mean (n_critics > 2)."""
-        members = slice(0, 1) if self.cfg.n_critics <= 2 else None
-        actor_loss = -self.critic.forward(obs, mlp_forward(self.actor, obs), members).mean()
-        grads = torch.autograd.grad(actor_loss, self._actor_params)  # no critic weight gradients
-        if self.cfg.max_grad_norm is not None:
-            clip_grad_norm_(grads, self.cfg.max_grad_norm)
+    def _actor_step(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
+        """Ascend Q_1 (n_critics <= 2) or the ensemble mean (n_critics > 2), minus the CAPS
+        smoothness terms if on. Returns -Q (the actor loss without them), detached."""
+        cfg = self.cfg
+        members = slice(0, 1) if cfg.n_critics <= 2 else None
+        action = mlp_forward(self.actor, obs)
+        q_loss = -self.critic.forward(obs, action, members).mean()
+        loss = q_loss
+        if cfg.caps_temporal > 0:
+            loss = loss + cfg.caps_temporal * (action - mlp_forward(self.actor, next_obs)).square().sum(-1).mean()
+        if cfg.caps_spatial > 0:
+            eps = torch.randn(obs.shape, generator=self.gen, device=self.device) * cfg.caps_sigma
+            loss = loss + cfg.caps_spatial * (action - mlp_forward(self.actor, obs + eps)).square().sum(-1).mean()
+        grads = torch.autograd.grad(loss, self._actor_params)  # no critic weight gradients
+        if cfg.max_grad_norm is not None:
+            clip_grad_norm_(grads, cfg.max_grad_norm)
         self.actor_opt.apply(grads)
-        return actor_loss.detach()
+        return q_loss.detach()
 
     # --- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
