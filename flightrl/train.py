@@ -144,7 +144,8 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
 def policy_env_settings(env: EnvConfig) -> dict:
     """The env settings a policy's inputs and outputs depend on; stored in policy files so
     `flightrl eval --policy` builds the same interface."""
-    keys = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "action_scale", "max_pos_error")
+    keys = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "lookahead_att", "action_scale",
+            "max_pos_error")
     return {k: getattr(env, k) for k in keys}
 
 

@@ -229,3 +229,30 @@ def test_observation_blocks_match_their_definitions():
     np.testing.assert_allclose(blocks["att_error_6d"], np.concatenate([err[:, 0], err[:, 1]]), atol=1e-6)
     np.testing.assert_allclose(blocks["rate_error"], st.rates - ref.rates[0], atol=1e-5)
     np.testing.assert_allclose(blocks["prev_action"], env.prev_action, atol=1e-7)
+
+
+def test_attitude_lookahead_shows_the_reference_attitude_ahead():
+    """`lookahead_att`: R_ref(t + k h)^T R at each look-ahead point, recomputed plainly; just
+    before a flip the current attitude error is ~0 while the points ahead already show it."""
+    from flightrl import frames
+
+    env = FlightEnv(manoeuvre="flip:n=1,flip_time=1", lead_in_s=0.5, lookahead_att=True)
+    assert env.obs_layout[-1][0] == "att_lookahead"
+    assert env.observation_space.shape[0] == FlightEnv().observation_space.shape[0] + 6 * 5
+    env.reset(seed=1)
+    hold = float(env.reference.hold)
+    n_before = int(round((env.config.lead_in_s + hold) / env.dt)) - 2  # 2 steps before the flip
+    for _ in range(n_before):
+        obs, *_ = env.step(np.zeros(4))
+    st, i, k, h = env.state, env.step_index, env.config.lookahead, env.stride
+    ref = env.reference.sample((i + np.arange(1, k + 1) * h) * env.dt - env.config.lead_in_s)
+    blocks = {name: obs[a:b] for name, a, b in env.obs_layout}
+    want = []
+    for q in ref.quat:
+        m = frames.quat_to_rotmat(q).T @ st.rot
+        want += [*m[:, 0], *m[:, 1]]
+    np.testing.assert_allclose(blocks["att_lookahead"], want, atol=1e-5)
+    identity_6d = np.array([1, 0, 0, 0, 1, 0], float)
+    assert np.abs(blocks["att_error_6d"] - identity_6d).max() < 0.1
+    assert np.abs(blocks["att_lookahead"][-6:] - identity_6d).max() > 0.5  # the flip, 0.5 s ahead
+    check_env(env, skip_render_check=True)

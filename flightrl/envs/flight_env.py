@@ -11,6 +11,8 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
     rate_error     3     w - w_ref, rad/s
     prev_action    A     the previous (clipped) action, A = number of controls
     rotor_speed    R     (helicopters only) rotor rpm / nominal - 1
+    att_lookahead  6K    (only with `lookahead_att`) R_ref(t + k h)^T R for k = 1..K, 6-D as
+                         att_error_6d: the attitude the reference is about to ask for
 
 `env.obs_layout` lists (name, start, end) of each block; with the default K = 5 and a quadrotor
 the observation has 43 elements.
@@ -114,6 +116,7 @@ class EnvConfig:
     lead_in_s: float = 0.0  # hover at the start point before the reference starts
     lookahead: int = 5
     lookahead_s: float = 0.5
+    lookahead_att: bool = False  # also observe the reference attitude at the look-ahead points
     origin_agl: float | None = None  # m, start point above the ground; None = the aircraft's
     max_pos_error: float = 3.0  # m, beyond this the episode is terminated
     action_scale: float = 1.0  # fraction of each control's range on either side of hover
@@ -230,7 +233,7 @@ class FlightEnv(gym.Env):
         n_obs = self.obs_layout[-1][2]
         bound = np.full(n_obs, OBS_BOUND, np.float32)
         for name, i0, i1 in self.obs_layout:
-            if name in ("attitude", "att_error_6d", "prev_action"):
+            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead"):
                 bound[i0:i1] = 1.0
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
@@ -255,6 +258,8 @@ class FlightEnv(gym.Env):
                  ("prev_action", self.n_act)]
         if self._rpm_nodes:
             sizes.append(("rotor_speed", len(self._rpm_nodes)))
+        if self.config.lookahead_att:
+            sizes.append(("att_lookahead", 6 * self.config.lookahead))
         out, i = [], 0
         for name, n in sizes:
             out.append((name, i, i + n))
@@ -270,11 +275,14 @@ class FlightEnv(gym.Env):
         k, h = self.config.lookahead, self.stride
         m = self.max_steps + 1
         look = np.stack([s.pos[j * h: j * h + m] for j in range(1, k + 1)], axis=1)
-        rot_t = np.swapaxes(rot, 1, 2)[:m]
+        rot_t = np.swapaxes(rot, 1, 2)
         # Row i (flattened): p_ref, v_ref, -p_ref(t + k h) x K, -R_ref^T; see `_observe`.
-        stack = np.concatenate([s.pos[:m, None], s.vel[:m, None], -look, -rot_t], axis=1)
-        return {"t": t, "pos": s.pos, "vel": s.vel, "quat": s.quat, "rates": s.rates, "rot": rot,
-                "rows": np.ascontiguousarray(stack.reshape(m, -1)), "rates_list": s.rates[:m].tolist()}
+        stack = np.concatenate([s.pos[:m, None], s.vel[:m, None], -look, -rot_t[:m]], axis=1)
+        out = {"t": t, "pos": s.pos, "vel": s.vel, "quat": s.quat, "rates": s.rates, "rot": rot,
+               "rows": np.ascontiguousarray(stack.reshape(m, -1)), "rates_list": s.rates[:m].tolist()}
+        if self.config.lookahead_att:  # (m, K, 3, 3): R_ref(t + k h)^T, k = 1..K
+            out["rot_ahead_t"] = np.stack([rot_t[j * h: j * h + m] for j in range(1, k + 1)], axis=1)
+        return out
 
     # ------------------------------------------------------------------------------- API
     def set_init_scale(self, scale: float) -> None:
@@ -419,6 +427,9 @@ class FlightEnv(gym.Env):
         if self._rpm_nodes:
             nominal = self.spec_aircraft.nominal_rpm
             o += [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes]
+        if self.config.lookahead_att:  # R_ref(t + k h)^T R, its first two columns (opt-in: numpy)
+            ahead = self._ref["rot_ahead_t"][i] @ np.reshape(rot, (3, 3))
+            o += ahead[:, :, :2].transpose(0, 2, 1).ravel().tolist()
         obs = np.array(o, np.float32)
         if max(o) > OBS_BOUND or min(o) < -OBS_BOUND:  # rare (a crash): skip two numpy calls
             np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
