@@ -176,3 +176,24 @@ def test_rerun_save_records_eval_episodes_with_q_and_td(tmp_path):
     assert summary["/plots/training/q_value"] == steps == summary["/plots/training/td_error"]
     q = read_rrd_column(rrds[0], "/plots/training/q_value", "Scalars:scalars")
     assert np.all(np.isfinite(np.asarray(q, dtype=float)))
+
+
+def test_caps_and_attitude_lookahead_train_and_evaluate(tmp_path):
+    """A run with CAPS smoothness and the attitude look-ahead: the policy file stores
+    `lookahead_att`, and `flightrl eval --policy` rebuilds the env with it (the wider obs)."""
+    cfg = tmp_path / "caps.toml"
+    cfg.write_text(FAST.format(steps=1000, logdir=tmp_path / "logs").replace(
+        '[env]\n', '[env]\nlookahead_att = true\n').replace(
+        '[agent]\n', '[agent]\ncaps_temporal = 0.5\ncaps_spatial = 0.5\n'))
+    assert main(["train", "--config", str(cfg), "--run", "caps", "--no-progress"]) == 0
+    run = tmp_path / "logs" / "caps"
+    assert resolve_config(str(run / "config.toml")).agent.caps_temporal == 0.5
+    policy = load_policy(run / "policy.pt")
+    assert policy.extra["env"]["lookahead_att"] is True
+    assert policy.extra["obs_layout"][-1] == ["att_lookahead", 43, 73]
+    out = tmp_path / "eval"
+    assert main(["eval", "--policy", str(run / "policy.pt"), "--manoeuvre", "flip:n=1",
+                 "--episodes", "1", "--out", str(out)]) == 0
+    doc = json.loads((out / "eval.json").read_text())
+    (entry,) = doc["manoeuvres"].values()
+    assert len(entry["episodes"]) == 1 and entry["episodes"][0]["steps"] > 0
