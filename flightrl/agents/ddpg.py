@@ -473,12 +473,16 @@ class DDPG(UpdateSchedule):
         members = slice(0, 1) if cfg.n_critics <= 2 else None
         action = mlp_forward(self.actor, obs)
         q_loss = -self.critic.forward(obs, action, members).mean()
+
+        def gap(other_obs: torch.Tensor) -> torch.Tensor:  # mean |pi(s) - pi(other)|^2
+            return (action - mlp_forward(self.actor, other_obs)).square().sum(-1).mean()
+
         loss = q_loss
         if cfg.caps_temporal > 0:
-            loss = loss + cfg.caps_temporal * (action - mlp_forward(self.actor, next_obs)).square().sum(-1).mean()
+            loss = loss + cfg.caps_temporal * gap(next_obs)
         if cfg.caps_spatial > 0:
             eps = torch.randn(obs.shape, generator=self.gen, device=self.device) * cfg.caps_sigma
-            loss = loss + cfg.caps_spatial * (action - mlp_forward(self.actor, obs + eps)).square().sum(-1).mean()
+            loss = loss + cfg.caps_spatial * gap(obs + eps)
         grads = torch.autograd.grad(loss, self._actor_params)  # no critic weight gradients
         if cfg.max_grad_norm is not None:
             clip_grad_norm_(grads, cfg.max_grad_norm)

@@ -276,8 +276,8 @@ class FlightEnv(gym.Env):
         m = self.max_steps + 1
         look = np.stack([s.pos[j * h: j * h + m] for j in range(1, k + 1)], axis=1)
         rot_t = np.swapaxes(rot, 1, 2)
-        # Row i (flattened): p_ref, v_ref, -p_ref(t + k h) x K, -R_ref^T; see `_observe`.
-        stack = np.concatenate([s.pos[:m, None], s.vel[:m, None], -look, -rot_t[:m]], axis=1)
+        # Row i (flattened): p_ref, v_ref, p_ref(t + k h) x K, R_ref^T; see `_observe`.
+        stack = np.concatenate([s.pos[:m, None], s.vel[:m, None], look, rot_t[:m]], axis=1)
         out = {"t": t, "pos": s.pos, "vel": s.vel, "quat": s.quat, "rates": s.rates, "rot": rot,
                "rows": np.ascontiguousarray(stack.reshape(m, -1)), "rates_list": s.rates[:m].tolist()}
         if self.config.lookahead_att:  # (m, K, 3, 3): R_ref(t + k h)^T, k = 1..K
@@ -392,8 +392,8 @@ class FlightEnv(gym.Env):
     def _observe(self, st, action: list[float]) -> tuple[np.ndarray, dict]:
         """The observation (see the module docstring) and the reward's cost terms.
 
-        Row i of the reference table holds p_ref, v_ref, -p_ref(t + k h) (k = 1..K) and the rows
-        of -R_ref^T. Each error vector e (p - p_ref, v - v_ref, p_ref(t + k h) - p, and the rows
+        Row i of the reference table holds p_ref, v_ref, p_ref(t + k h) (k = 1..K) and the rows
+        of R_ref^T. Each error vector e (p - p_ref, v - v_ref, p_ref(t + k h) - p, and the rows
         of R_ref^T) goes to the body frame as the row e R. Plain float arithmetic, written out:
         at ~40 numbers it beats numpy calls, and it leaves JSBSim's working set in the caches
         (hot path: this is half of the wrapper's cost per step).
@@ -411,19 +411,19 @@ class FlightEnv(gym.Env):
         o = [e0, e1, e2, f0, f1, f2]
         n = 6 + 3 * self.config.lookahead
         for j in range(6, n, 3):
-            a, b, c = -p0 - s[j], -p1 - s[j + 1], -p2 - s[j + 2]
+            a, b, c = s[j] - p0, s[j + 1] - p1, s[j + 2] - p2
             o += (a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22)
-        # R_ref^T R: its rows are the rows of R_ref^T (stored negated) times R; its first two
-        # columns are the 6-D attitude error, its trace gives the attitude cost.
+        # R_ref^T R: its rows are the rows of R_ref^T times R; its first two columns are the 6-D
+        # attitude error, its trace gives the attitude cost.
         a, b, c = s[n], s[n + 1], s[n + 2]
-        m00, m01 = -(a * r00 + b * r10 + c * r20), -(a * r01 + b * r11 + c * r21)
+        m00, m01 = a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21
         a, b, c = s[n + 3], s[n + 4], s[n + 5]
-        m10, m11 = -(a * r00 + b * r10 + c * r20), -(a * r01 + b * r11 + c * r21)
+        m10, m11 = a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21
         a, b, c = s[n + 6], s[n + 7], s[n + 8]
-        m20, m22 = -(a * r00 + b * r10 + c * r20), -(a * r02 + b * r12 + c * r22)
+        m20, m21, m22 = a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22
         w_ref = self._ref["rates_list"][i]
         w0, w1, w2 = v[10] - w_ref[0], v[11] - w_ref[1], v[12] - w_ref[2]
-        o += (*rot, m00, m10, m20, m01, m11, -(a * r01 + b * r11 + c * r21), w0, w1, w2, *action)
+        o += (*rot, m00, m10, m20, m01, m11, m21, w0, w1, w2, *action)
         if self._rpm_nodes:
             nominal = self.spec_aircraft.nominal_rpm
             o += [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes]

@@ -53,7 +53,6 @@ def blend_move(
     return s, s1 / duration, s2 / duration**2, s3 / duration**3
 
 
-
 def blend_there_and_back(
     t: np.ndarray, start: float, back: float, duration: float, shape=min_jerk
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -62,6 +61,7 @@ def blend_there_and_back(
     there = blend_move(t, start, duration, shape)
     again = blend_move(t, back, duration, shape)
     return tuple(a - b for a, b in zip(there, again, strict=True))
+
 
 class PhaseProfile:
     """A phase (rad or m) that runs 0 -> total at a cruise rate, with min-jerk rate ramps.
