@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import flightrl  # noqa: F401  (registers the env ids)
@@ -1276,6 +1276,8 @@ def _config_dicts():
 
 @FUZZ
 @given(_config_dicts())
+@example({"train": {"run": "\x1f"}})  # control characters must be escaped in config.toml
+@example({"train": {"run": 'a"b\\c\td\x7f'}})
 def test_fuzz_config_dicts(tmp_path_factory, data):
     try:
         cfg = resolve_config(None, overrides=data)
