@@ -36,16 +36,18 @@ import torch.nn.functional as F
 from torch import nn
 
 from flightrl import atomic
+from flightrl.agents.networks import (
+    ACTIVATIONS,
+    Critics,
+    backward,
+    forward_saving,
+    make_actor,
+    mlp_forward,
+)
 from flightrl.agents.noise import GaussianNoise, OUNoise, sigma_at
 from flightrl.agents.optim import FastAdam, clip_grad_norm_
 from flightrl.agents.replay import Batch, ReplayBuffer
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "relu": nn.ReLU,
-    "tanh": nn.Tanh,
-    "elu": nn.ELU,
-    "silu": nn.SiLU,
-}
 POLICY_FORMAT = "flightrl-policy-v1"
 
 
@@ -177,90 +179,6 @@ def preset(name: str, **overrides) -> DDPGConfig:
     return DDPGConfig(**{**PRESETS[name], **overrides})
 
 
-# --- networks ----------------------------------------------------------------------------------
-def make_actor(
-    obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str
-) -> nn.Sequential:
-    """Deterministic MLP policy obs -> action in [-1, 1] (tanh output)."""
-    layers: list[nn.Module] = []
-    sizes = (obs_dim, *hidden)
-    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-        layers += [nn.Linear(a, b), ACTIVATIONS[activation]()]
-    return nn.Sequential(*layers, nn.Linear(sizes[-1], act_dim), nn.Tanh())
-
-
-def mlp_forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """``net(x)`` without ``Module.__call__``'s hook machinery (a few us a layer, hot path)."""
-    for layer in net:
-        x = layer.forward(x)
-    return x
-
-
-class EnsembleLinear(nn.Module):
-    """N independent linear layers in one batched matmul: (B, in) or (N, B, in) -> (N, B, out).
-
-    Initialised like nn.Linear: U(-1/sqrt(in), 1/sqrt(in)) for weight and bias.
-    """
-
-    def __init__(self, n: int, in_features: int, out_features: int) -> None:
-        super().__init__()
-        bound = 1.0 / math.sqrt(in_features)
-        self.weight = nn.Parameter(
-            torch.empty(n, in_features, out_features).uniform_(-bound, bound)
-        )
-        self.bias = nn.Parameter(torch.empty(n, 1, out_features).uniform_(-bound, bound))
-
-    def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
-        weight, bias = self.weight, self.bias
-        if members is not None:
-            weight, bias = weight[members], bias[members]
-        if x.dim() == 2:  # same input for every member
-            x = x.expand(weight.shape[0], *x.shape)
-        return torch.baddbmm(bias, x, weight)
-
-
-class EnsembleLayerNorm(nn.Module):
-    """LayerNorm over features with a separate gain and bias per member: (N, B, h)."""
-
-    def __init__(self, n: int, features: int) -> None:
-        super().__init__()
-        self.weight = nn.Parameter(torch.ones(n, 1, features))
-        self.bias = nn.Parameter(torch.zeros(n, 1, features))
-
-    def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
-        weight, bias = self.weight, self.bias
-        if members is not None:
-            weight, bias = weight[members], bias[members]
-        return F.layer_norm(x, x.shape[-1:]) * weight + bias
-
-
-class Critics(nn.Module):
-    """N critics Q_i(obs, action), evaluated together: returns (N, B)."""
-
-    def __init__(self, obs_dim: int, act_dim: int, cfg: DDPGConfig) -> None:
-        super().__init__()
-        n, sizes = cfg.n_critics, (obs_dim + act_dim, *(cfg.critic_hidden or cfg.hidden))
-        layers: list[nn.Module] = []
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-            layers.append(EnsembleLinear(n, a, b))
-            if cfg.critic_layer_norm:
-                layers.append(EnsembleLayerNorm(n, b))
-            layers.append(ACTIVATIONS[cfg.activation]())
-        layers.append(EnsembleLinear(n, sizes[-1], 1))
-        self.net = nn.Sequential(*layers)
-        self._per_member = tuple(isinstance(x, (EnsembleLinear, EnsembleLayerNorm)) for x in layers)
-
-    def forward(
-        self, obs: torch.Tensor, action: torch.Tensor, members: slice | None = None
-    ) -> torch.Tensor:
-        """Q values (N, B) of critics ``members`` (default all; ``slice(0, 1)`` = Q_1 only)."""
-        x = torch.cat([obs, action], dim=-1)
-        # layer.forward, not layer(): Module.__call__'s hook machinery cost ~40% of this forward
-        for layer, per_member in zip(self.net, self._per_member, strict=True):
-            x = layer.forward(x, members) if per_member else layer.forward(x)
-        return x.squeeze(-1)
-
-
 def _adam(params, lr: float) -> torch.optim.Adam:
     """Fused Adam where the device supports it (CPU does in torch >= 2.4), else foreach."""
     params = list(params)
@@ -291,13 +209,18 @@ class UpdateSchedule:
         if len(buffer) < self.cfg.batch_size:  # too little data: skip (no burst later)
             self._sched_updates = owed
             return None
-        metrics = None
-        while self._sched_updates < owed:
-            batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
-            metrics = self.update(batch)
-            if buffer.prioritized:
+        n = owed - self._sched_updates
+        if n <= 0:
+            return None
+        if buffer.prioritized:  # each draw sees the priorities of the update before it
+            for _ in range(n):
+                batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
+                metrics = self.update(batch)
                 buffer.update_priorities(batch.indices, self.last_td_abs)
-            self._sched_updates += 1
+        else:  # one draw and one gather for all n batches
+            for batch in buffer.sample(n * self.cfg.batch_size, self.sample_rng).split(n):
+                metrics = self.update(batch)
+        self._sched_updates = owed
         return metrics
 
 
@@ -325,7 +248,10 @@ class DDPG(UpdateSchedule):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.actor = make_actor(obs_dim, act_dim, cfg.hidden, cfg.activation).to(self.device)
-            self.critic = Critics(obs_dim, act_dim, cfg).to(self.device)
+            self.critic = Critics(
+                obs_dim, act_dim, cfg.n_critics, cfg.critic_hidden or cfg.hidden, cfg.activation,
+                cfg.critic_layer_norm,
+            ).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self._actor_params = list(self.actor.parameters())
@@ -441,24 +367,30 @@ class DDPG(UpdateSchedule):
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One critic step; every ``policy_delay`` steps also one actor step and the Polyak update.
 
-        Returns detached 0-d tensors (no host sync): critic_loss, actor_loss (latest), q_mean,
-        td_abs. Call ``float()`` on them only when logging.
+        Gradients come from the hand-written backward of `flightrl.agents.networks` (no
+        autograd). Returns detached 0-d tensors (no host sync): critic_loss, actor_loss (latest),
+        q_mean, td_abs. Call ``float()`` on them only when logging.
         """
         cfg = self.cfg
         y = self.target(batch.reward, batch.next_obs, batch.discount)
-        q = self.critic.forward(batch.obs, batch.action)  # (N, B)
+        q, tape = forward_saving(self.critic.net, torch.cat([batch.obs, batch.action], dim=-1))
+        q = q.squeeze(-1)  # (N, B)
         td = q - y
+        # The loss: each critic has its own, summed; mean over the batch (importance-weighted).
         if cfg.loss == "mse":
-            per_sample = td.square().sum(0)  # each critic has its own loss; sum them
+            per_sample, grad_q = td.square().sum(0), 2.0 * td
         else:
             per_sample = F.huber_loss(
                 q, y.expand_as(q), reduction="none", delta=cfg.huber_delta
             ).sum(0)
+            grad_q = td.clamp(-cfg.huber_delta, cfg.huber_delta)
         if batch.weights is None:
             critic_loss = per_sample.mean()
+            grad_q = grad_q * (1.0 / len(y))
         else:
             critic_loss = (per_sample * batch.weights).mean()
-        grads = torch.autograd.grad(critic_loss, self._critic_params)
+            grad_q = grad_q * (batch.weights / len(y))
+        grads, _ = backward(self.critic.net, tape, grad_q.unsqueeze(-1))
         if cfg.max_grad_norm is not None:
             clip_grad_norm_(grads, cfg.max_grad_norm)
         self.critic_opt.apply(grads)
@@ -469,37 +401,47 @@ class DDPG(UpdateSchedule):
             for target, source in self._polyak_pairs:
                 polyak_(target, source, cfg.tau)
 
-        td = td.detach()
         self.last_td_abs = td.abs().mean(0)
         return {
-            "critic_loss": critic_loss.detach(),
+            "critic_loss": critic_loss,
             "actor_loss": self._actor_loss,
-            "q_mean": q.detach().mean(),
+            "q_mean": q.mean(),
             "td_abs": self.last_td_abs.mean(),
         }
 
+    @torch.no_grad()
     def _actor_step(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         """Ascend Q_1 (n_critics <= 2) or the ensemble mean (n_critics > 2), minus the CAPS
-        smoothness terms if on. Returns -Q (the actor loss without them), detached."""
+        smoothness terms if on. Returns -Q (the actor loss without them)."""
         cfg = self.cfg
         members = slice(0, 1) if cfg.n_critics <= 2 else None
-        action = mlp_forward(self.actor, obs)
-        q_loss = -self.critic.forward(obs, action, members).mean()
-
-        def gap(other_obs: torch.Tensor) -> torch.Tensor:  # mean |pi(s) - pi(other)|^2
-            return (action - mlp_forward(self.actor, other_obs)).square().sum(-1).mean()
-
-        loss = q_loss
+        action, tape = forward_saving(self.actor, obs)
+        q, critic_tape = forward_saving(self.critic.net, torch.cat([obs, action], -1), members)
+        # d(-mean Q)/d action, through the critics (their weights get no gradient)
+        _, grad_x = backward(
+            self.critic.net, critic_tape, torch.full_like(q, -1.0 / q.numel()), members,
+            param_grads=False, input_grad=True,
+        )
+        grad_action = grad_x[:, self.obs_dim:]
+        others = []  # CAPS: weight * mean |pi(s) - pi(other)|^2, through both actor passes
         if cfg.caps_temporal > 0:
-            loss = loss + cfg.caps_temporal * gap(next_obs)
+            others.append((cfg.caps_temporal, next_obs))
         if cfg.caps_spatial > 0:
             eps = torch.randn(obs.shape, generator=self.gen, device=self.device) * cfg.caps_sigma
-            loss = loss + cfg.caps_spatial * gap(obs + eps)
-        grads = torch.autograd.grad(loss, self._actor_params)  # no critic weight gradients
+            others.append((cfg.caps_spatial, obs + eps))
+        grads = []
+        for weight, other_obs in others:
+            other, other_tape = forward_saving(self.actor, other_obs)
+            grad_gap = (action - other) * (2.0 * weight / len(obs))
+            grad_action = grad_action + grad_gap
+            grads.append(backward(self.actor, other_tape, -grad_gap)[0])
+        grads.append(backward(self.actor, tape, grad_action)[0])
+        for more in grads[:-1]:
+            torch._foreach_add_(grads[-1], more)
         if cfg.max_grad_norm is not None:
-            clip_grad_norm_(grads, cfg.max_grad_norm)
-        self.actor_opt.apply(grads)
-        return q_loss.detach()
+            clip_grad_norm_(grads[-1], cfg.max_grad_norm)
+        self.actor_opt.apply(grads[-1])
+        return -q.mean()
 
     # --- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict:

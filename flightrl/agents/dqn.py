@@ -14,7 +14,7 @@ bootstrap: the replay buffer stores `terminated` only.
 Options: the replay buffer (uniform or prioritised, `flightrl.agents.replay`); the delayed
 target by Polyak averaging (`target_update="polyak"`, tau) or a periodic copy ("copy", every
 `target_every` updates); Huber or MSE loss; epsilon-greedy exploration with a linear decay.
-The N networks run as one batched matmul per layer (`EnsembleLinear` from ddpg.py).
+The N networks run as one batched matmul per layer (`EnsembleLinear` from networks.py).
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from flightrl import atomic
-from flightrl.agents.ddpg import ACTIVATIONS, EnsembleLinear, UpdateSchedule, _adam, polyak_
+from flightrl.agents.ddpg import UpdateSchedule, _adam, polyak_
+from flightrl.agents.networks import ACTIVATIONS, EnsembleLinear
 from flightrl.agents.qtable import linear_epsilon
 from flightrl.agents.replay import Batch, ReplayBuffer
 

@@ -30,7 +30,8 @@ class FastAdam(torch.optim.Adam):
         self._lists = None  # the state tensors were replaced
 
     def _state_lists(self) -> tuple[list, list, list, list]:
-        """(params, exp_avg, exp_avg_sq, step), initialised as Adam._init_group does."""
+        """(params, exp_avg, exp_avg_sq, step), initialised as Adam._init_group does, except
+        that every parameter's "step" is one shared tensor (each step updates them all)."""
         if self._lists is None:
             params = self.param_groups[0]["params"]
             for p in params:
@@ -41,8 +42,11 @@ class FastAdam(torch.optim.Adam):
                         "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
                     }
             st = [self.state[p] for p in params]
+            self._step = max((s["step"] for s in st), key=float)
+            for s in st:
+                s["step"] = self._step
             self._lists = (params, [s["exp_avg"] for s in st], [s["exp_avg_sq"] for s in st],
-                           [s["step"] for s in st])
+                           [self._step] * len(st))
         return self._lists
 
     @torch.no_grad()
@@ -56,7 +60,7 @@ class FastAdam(torch.optim.Adam):
             self.zero_grad(set_to_none=True)
             return
         params, exp_avg, exp_avg_sq, steps = self._state_lists()
-        torch._foreach_add_(steps, 1)
+        self._step.add_(1)
         beta1, beta2 = group["betas"]
         torch._fused_adam_(
             params, list(grads), exp_avg, exp_avg_sq, [], steps, amsgrad=False, lr=group["lr"],

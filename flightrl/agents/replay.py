@@ -39,6 +39,15 @@ class Batch(NamedTuple):
     weights: torch.Tensor | None  # (B,) importance weights in (0, 1], None for uniform replay
     indices: np.ndarray  # (B,) int64 flat indices, for update_priorities
 
+    def split(self, n: int) -> list[Batch]:
+        """``n`` equal consecutive batches (views, no copies); B must be a multiple of n."""
+        size = len(self.indices) // n
+        parts = [
+            x.split(size) if isinstance(x, torch.Tensor) else [None] * n
+            for x in self[:-1]
+        ]
+        return [Batch(*p, self.indices[i * size:(i + 1) * size]) for i, p in enumerate(zip(*parts, strict=True))]
+
 
 class SumTree:
     """Sum tree plus min tree over ``capacity`` leaves, vectorised with numpy (float64).
