@@ -24,6 +24,8 @@ class FastAdam(torch.optim.Adam):
         except (RuntimeError, TypeError, ValueError):  # no fused kernel for this device
             super().__init__(params, lr=lr, foreach=True)
         self._lists: tuple[list, list, list, list] | None = None
+        self._state_lists()  # now, not in apply(): state made under inference_mode could not
+        # be updated in place outside it
 
     def load_state_dict(self, state_dict: dict) -> None:
         super().load_state_dict(state_dict)
