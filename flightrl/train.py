@@ -316,7 +316,8 @@ class Trainer:
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
               f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
 
-        envs = WorkerVectorEnv([make_env_fn(cfg.env) for _ in range(t.envs)], workers=t.env_workers)
+        envs = WorkerVectorEnv([make_env_fn(cfg.env) for _ in range(t.envs)], workers=t.env_workers,
+                               info_keys=("final_obs", "reward_terms"))
         self._apply_curriculum(envs, step)
         # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
         obs, _ = envs.reset(seed=[t.seed * 1_000_003 + step + i for i in range(t.envs)])

@@ -28,7 +28,15 @@ class _WorkerError(RuntimeError):
     pass
 
 
-def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list) -> None:
+def _select(infos: dict, keys: tuple[str, ...] | None) -> dict:
+    """The vector infos under ``keys`` and their "_key" masks (all of them if keys is None)."""
+    if keys is None:
+        return infos
+    return {k: v for k, v in infos.items() if k.lstrip("_") in keys}
+
+
+def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list,
+           info_keys: tuple[str, ...] | None = None) -> None:
     """Worker loop: own a SyncVectorEnv and answer (command, data) requests."""
     for end in parent_ends:  # inherited by fork: while open here, a dead trainer gives no EOF
         end.close()
@@ -42,7 +50,8 @@ def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list) -> Non
                 break
             try:
                 if cmd == "step":
-                    out = envs.step(data)
+                    *out, infos = envs.step(data)
+                    out = (*out, _select(infos, info_keys))
                 elif cmd == "reset":
                     out = envs.reset(seed=data)
                 else:  # "call"
@@ -78,13 +87,20 @@ def _merge_infos(parts: list[dict], sizes: list[int]) -> dict:
 
 
 class WorkerVectorEnv:
-    """`len(env_fns)` envs stepped by `workers` processes (0 = in this process)."""
+    """`len(env_fns)` envs stepped by `workers` processes (0 = in this process).
 
-    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int = 1) -> None:
+    ``info_keys``: the only step infos the workers send back (with their "_key" masks), e.g.
+    ``("final_obs", "reward_terms")``; unpickling all of them cost the trainer ~3 % of its loop.
+    None = all.
+    """
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int = 1,
+                 info_keys: tuple[str, ...] | None = None) -> None:
         if workers < 0:
             raise ValueError(f"workers must be >= 0, got {workers}")
         self.num_envs = len(env_fns)
         self._local = None
+        self._info_keys = info_keys
         self._conns: list = []
         self._procs: list = []
         if workers == 0:
@@ -97,8 +113,8 @@ class WorkerVectorEnv:
             for chunk in chunks:
                 parent, child = ctx.Pipe()
                 self._conns.append(parent)
-                proc = ctx.Process(target=_serve, args=(child, [env_fns[i] for i in chunk], self._conns),
-                                   daemon=True)
+                proc = ctx.Process(target=_serve, daemon=True,
+                                   args=(child, [env_fns[i] for i in chunk], self._conns, info_keys))
                 proc.start()
                 child.close()
                 self._procs.append(proc)
@@ -142,7 +158,8 @@ class WorkerVectorEnv:
 
     def step_wait(self):
         if self._local is not None:
-            return self._local.step(self._pending)
+            *out, infos = self._local.step(self._pending)
+            return (*out, _select(infos, self._info_keys))
         parts = self._receive()
         if len(parts) == 1:
             return parts[0]

@@ -45,6 +45,29 @@ def test_workers_do_not_change_a_single_bit():
         assert all(np.asarray(a).tobytes() == np.asarray(b).tobytes() for a, b in zip(ref, got, strict=True))
 
 
+@pytest.mark.parametrize("workers", [0, 1])
+def test_info_keys_keeps_only_those_infos_and_their_masks(workers):
+    keys = ("final_obs", "reward_terms")
+    envs = WorkerVectorEnv(_fns(2), workers=workers, info_keys=keys)
+    full = WorkerVectorEnv(_fns(2), workers=workers)
+    try:
+        for e in (envs, full):
+            e.reset(seed=[1, 2])
+        seen = set()
+        for _ in range(40):
+            action = np.zeros((2, 4))
+            *out, infos = envs.step(action)
+            *ref_out, ref = full.step(action)
+            assert all(np.array_equal(a, b) for a, b in zip(out, ref_out, strict=True))
+            assert {k.lstrip("_") for k in infos} <= set(keys)
+            assert {k: v for k, v in ref.items() if k.lstrip("_") in keys}.keys() == infos.keys()
+            seen |= infos.keys()
+        assert {"final_obs", "_final_obs", "reward_terms"} <= seen and len(set(ref) - seen) > 0
+    finally:
+        envs.close()
+        full.close()
+
+
 def test_a_failing_env_call_raises_with_the_worker_traceback():
     envs = WorkerVectorEnv(_fns(2), workers=1)
     try:

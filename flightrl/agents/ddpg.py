@@ -210,6 +210,9 @@ class LazyMetrics(Mapping):
     def __len__(self) -> int:
         return len(self._get())
 
+    def __bool__(self) -> bool:  # `metrics or previous` must not compute them
+        return True
+
 
 class UpdateSchedule:
     """``train_step`` for off-policy agents (DDPG here, DQN in `flightrl.agents.dqn`): the agent
