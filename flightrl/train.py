@@ -16,10 +16,10 @@ The run directory `logs/<run>/` holds:
     policy_last.pt    the latest policy
     eval/             evaluation flight logs and recordings
 
-Collection runs `envs` environments in `env_workers` worker processes (`flightrl.vector`, by
-default one process for all of them; same-step autoreset, so the real final observation of every
-episode goes into the buffer) while the learner updates in the main process: stepping and learning
-overlap, one core each.
+Collection (`flightrl.collector`) runs in one worker process by default: it explores with a
+shared copy of the actor, steps the `envs` environments (same-step autoreset, so the real final
+observation of every episode goes into the buffer) and writes the shared replay buffer while the
+learner updates in the main process: collection and learning overlap, one core each.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
 from flightrl.config import load_toml, merge, to_toml
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
-from flightrl.vector import WorkerVectorEnv
+from flightrl.collector import Collector
 
 
 @dataclass
@@ -54,7 +54,7 @@ class TrainSettings:
     steps: int = 200_000
     seed: int = 0
     envs: int = 2
-    env_workers: int = 1  # processes stepping the envs (0 = in the trainer's own process)
+    env_workers: int = 1  # 0 = collect in the trainer's process; 1 = in one worker; N = its envs in N
     buffer_size: int = 1_000_000
     eval_every: int = 10_000
     eval_episodes: int = 5
@@ -316,76 +316,53 @@ class Trainer:
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
               f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
 
-        envs = WorkerVectorEnv([make_env_fn(cfg.env) for _ in range(t.envs)], workers=t.env_workers,
-                               info_keys=("final_obs", "reward_terms"))
-        self._apply_curriculum(envs, step)
+        collector = Collector([make_env_fn(cfg.env) for _ in range(t.envs)], agent, buffer,
+                              t.env_workers)
+        self._apply_curriculum(collector, step)
         # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
-        obs, _ = envs.reset(seed=[t.seed * 1_000_003 + step + i for i in range(t.envs)])
-        ep_ret = np.zeros(t.envs)
+        collector.reset([t.seed * 1_000_003 + step + i for i in range(t.envs)])
         recent_returns: list[float] = []
         last_eval: dict = {}
         old_handlers = self._install_signals()
         bar = _progress(t.steps, step, self.progress)
         t_start, step_start = time.perf_counter(), step
-        sums: dict[str, float] = {}
-        n_sums = 0
         next_ckpt = (step // t.checkpoint_every + 1) * t.checkpoint_every
         next_eval = (step // t.eval_every + 1) * t.eval_every
         next_log = step + t.log_every
         metrics = None
         try:
             while step < t.steps and self._stop_signal is None:
-                actions = agent.explore(obs, step)
-                envs.step_async(actions)
-                metrics = agent.train_step(buffer, step) or metrics  # overlaps with env stepping
-                next_obs, rew, term, trunc, infos = envs.step_wait()
-                done = term | trunc
-                real_next = next_obs
-                if done.any():
-                    real_next = next_obs.copy()
-                    for i in np.flatnonzero(done):
-                        real_next[i] = infos["final_obs"][i]
-                buffer.add(obs, actions, rew, real_next, term, trunc)
-                obs = next_obs
-                ep_ret += rew
-                for i in np.flatnonzero(done):
-                    recent_returns = (recent_returns + [float(ep_ret[i])])[-20:]
-                    ep_ret[i] = 0.0
+                collector.start(step)  # explores with the actor as it is before these updates
+                metrics = agent.train_step(buffer, step) or metrics  # overlaps with collection
+                for ret in collector.finish():
+                    recent_returns = (recent_returns + [ret])[-20:]
                     episodes += 1
-                if done.any():
-                    agent.reset_noise(done)
-                terms = infos.get("reward_terms")
-                if terms:
-                    for k, v in terms.items():
-                        if not k.startswith("_"):  # skip the vector env's "_name" masks
-                            sums[k] = sums.get(k, 0.0) + v  # per-env arrays, averaged at logging
-                    n_sums += 1
                 step += t.envs
                 bar.update(t.envs)
                 if step >= next_log:
                     next_log += t.log_every
                     elapsed = time.perf_counter() - t_start
                     row = {k: float(v) for k, v in (metrics or {}).items()}
-                    row.update({f"reward_{k}": float(np.mean(v)) / max(n_sums, 1)
-                                for k, v in sums.items()})
-                    sums, n_sums = {}, 0
+                    row.update({f"reward_{k}": v for k, v in collector.drain_reward_terms().items()})
                     row.update(sps=(step - step_start) / max(elapsed, 1e-9), episodes=episodes,
                                sigma=agent.sigma(step), updates=agent.n_updates,
                                ep_return=float(np.mean(recent_returns)) if recent_returns else None)
                     mlog.write("train", step, **row)
                     bar.set_postfix(_postfix(row, last_eval), refresh=False)
-                    self._apply_curriculum(envs, step)
+                    self._apply_curriculum(collector, step)
                 if step >= next_eval:
                     next_eval += t.eval_every
                     last_eval, best = self._eval_round(step, best, t_start, mlog)
                     bar.set_postfix(_postfix({}, last_eval), refresh=False)
                 if step >= next_ckpt:
                     next_ckpt += t.checkpoint_every
+                    collector.sync_agent()
                     self._checkpoint(agent, buffer, step, best, episodes)
                     mlog.write("checkpoint", step)
+            collector.sync_agent()
         finally:
             bar.close()
-            envs.close()
+            collector.close()
             self._restore_signals(old_handlers)
         self._checkpoint(agent, buffer, step, best, episodes)
         mlog.write("checkpoint", step, final=True)
@@ -399,7 +376,7 @@ class Trainer:
                 "signal": self._stop_signal, "last_eval": last_eval, "best_score": best}
 
     # ---------------------------------------------------------------------------- pieces
-    def _apply_curriculum(self, envs, step: int) -> None:
+    def _apply_curriculum(self, envs: Collector, step: int) -> None:
         t = self.cfg.train
         if t.curriculum_steps <= 0:
             return

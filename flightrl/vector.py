@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import time
 import traceback
 from collections.abc import Callable
 
@@ -24,8 +25,22 @@ import numpy as np
 _SAME_STEP = gym.vector.AutoresetMode.SAME_STEP
 
 
+SPIN_S = 0.02  # poll this long before blocking: a process blocked on a pipe wakes up late
+
+
 class _WorkerError(RuntimeError):
     pass
+
+
+def spin_recv(conn):
+    """``conn.recv()``, spinning on ``poll`` for up to SPIN_S first. Trainer and workers expect
+    each other's message within a few ms, and a process that blocked instead takes ~0.1-1 ms to
+    be woken on the 2-core VM: the learner waited 0.29 ms a step for a collector that had 1.5 ms
+    to spare, 9 % of its step (bench/results/train_speed_notes.md)."""
+    deadline = time.perf_counter() + SPIN_S
+    while not conn.poll(0) and time.perf_counter() < deadline:
+        pass
+    return conn.recv()
 
 
 def _select(infos: dict, keys: tuple[str, ...] | None) -> dict:
@@ -45,7 +60,7 @@ def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list,
         envs = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
         conn.send(("ok", None))
         while True:
-            cmd, data = conn.recv()
+            cmd, data = spin_recv(conn)
             if cmd == "close":
                 break
             try:
@@ -126,7 +141,7 @@ class WorkerVectorEnv:
         results = []
         for conn in self._conns:
             try:
-                status, out = conn.recv()
+                status, out = spin_recv(conn)
             except EOFError:
                 self.close()
                 raise _WorkerError("an environment worker process died") from None

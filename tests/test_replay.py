@@ -41,7 +41,7 @@ def test_ring_wraps_around_and_overwrites_oldest():
     np.testing.assert_array_equal(buf.reward[:, 0], [5, 6, 2, 3, 4])
     batch = buf.sample(2000, np.random.default_rng(0))
     seen = set(batch.reward.numpy().tolist())
-    assert seen == {2.0, 3.0, 4.0, 5.0, 6.0}
+    assert seen == {3.0, 4.0, 5.0, 6.0}  # 2, the oldest, is the next overwritten: never sampled
     # rows stay consistent: obs and next_obs come from the same transition as the reward
     torch.testing.assert_close(batch.obs[:, 0], batch.reward)
     torch.testing.assert_close(batch.next_obs[:, 0], batch.reward + 0.5)
@@ -83,7 +83,8 @@ def test_invalid_slots_are_never_sampled():
     assert buf.n_valid == 20 - 4
     r = buf.sample(5000, np.random.default_rng(1)).reward.numpy()
     assert not np.isin(r, [100, 103, 106, 109]).any()
-    assert set(np.unique(r)) == set(range(10)) | {101, 102, 104, 105, 107, 108}
+    # row 0 (rewards 0 and 100) is the oldest of the full ring, the next overwritten: left out
+    assert set(np.unique(r)) == set(range(1, 10)) | {101, 102, 104, 105, 107, 108}
 
 
 def test_sample_from_empty_buffer_raises():
@@ -352,3 +353,28 @@ def test_one_million_transitions_save_and_load_in_seconds(tmp_path):
     t2 = time.perf_counter()
     assert buf.obs[-1, -1, -1] == 1.0 and buf.n_valid == 1_000_000
     assert t1 - t0 < 15 and t2 - t1 < 15, (t1 - t0, t2 - t1)
+
+
+def test_a_shared_buffer_sees_what_a_forked_process_adds():
+    import multiprocessing as mp
+
+    buf = ReplayBuffer(obs_dim=3, act_dim=2, capacity=8)
+    fill(buf, [0, 1])
+    buf.share_memory_()
+    assert buf.reward[1, 0] == 1.0  # the contents moved with the arrays
+    parent, child = mp.get_context("fork").Pipe()
+
+    def writer():
+        fill(buf, [7, 8, 9])
+        child.send(buf.cursor())
+
+    proc = mp.get_context("fork").Process(target=writer)
+    proc.start()
+    cursor = parent.recv()
+    proc.join()
+    assert len(buf) == 2  # this copy's bookkeeping is its own until it adopts the writer's
+    buf.set_cursor(cursor)
+    assert len(buf) == 5 and buf.cursor() == (5, False, 5)
+    assert set(buf.sample(500, np.random.default_rng(0)).reward.numpy().tolist()) == {0, 1, 7, 8, 9}
+    with pytest.raises(ValueError, match="prioritised"):
+        ReplayBuffer(obs_dim=3, act_dim=2, capacity=8, prioritized=True).share_memory_()

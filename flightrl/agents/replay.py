@@ -16,6 +16,7 @@ of rewards summed, so the agent's target is always ``reward + discount * Q'(next
 
 from __future__ import annotations
 
+import mmap
 import os
 import zipfile
 from typing import NamedTuple
@@ -287,6 +288,28 @@ class ReplayBuffer:
         self.pos = (t + 1) % self.rows
         self.full = self.full or self.pos == 0
 
+    # --- sharing with a collector process ------------------------------------------------------
+    def share_memory_(self) -> ReplayBuffer:
+        """Move the arrays into shared memory (an anonymous shared mmap each), so a process forked
+        after this call writes the transitions this one samples. Uniform replay only: the
+        priority trees are not shared. Returns self."""
+        if self.tree is not None:
+            raise ValueError("share_memory_: a prioritised buffer cannot be shared")
+        for name in ("obs", "action", "reward", "next_obs", "terminated", "done", "valid"):
+            old = getattr(self, name)
+            new = np.frombuffer(mmap.mmap(-1, max(old.nbytes, 1)), old.dtype, old.size).reshape(old.shape)
+            new[...] = old
+            setattr(self, name, new)
+        return self
+
+    def cursor(self) -> tuple[int, bool, int]:
+        """(pos, full, n_valid): the bookkeeping :meth:`add` changes besides the arrays."""
+        return self.pos, self.full, self.n_valid
+
+    def set_cursor(self, cursor: tuple[int, bool, int]) -> None:
+        """Adopt the bookkeeping of the copy a collector process added to (see share_memory_)."""
+        self.pos, self.full, self.n_valid = int(cursor[0]), bool(cursor[1]), int(cursor[2])
+
     # --- sampling ------------------------------------------------------------------------------
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """Sample ``batch_size`` valid transitions (uniform, or by priority)."""
@@ -294,10 +317,10 @@ class ReplayBuffer:
             raise ValueError("cannot sample from a replay buffer with no valid transitions")
         weights = None
         if self.tree is None:
-            idx = rng.integers(0, len(self), size=batch_size)
+            idx = self._draw(rng, batch_size)
             bad = ~self.valid.reshape(-1)[idx]
             while bad.any():  # rejection: invalid slots are rare (one per episode at most)
-                idx[bad] = rng.integers(0, len(self), size=int(bad.sum()))
+                idx[bad] = self._draw(rng, int(bad.sum()))
                 bad = ~self.valid.reshape(-1)[idx]
         else:
             total = self.tree.total
@@ -311,6 +334,14 @@ class ReplayBuffer:
             weights = torch.from_numpy(w.astype(np.float32)).to(self.device)
         self.n_sampled += 1
         return self.gather(idx)._replace(weights=weights)
+
+    def _draw(self, rng: np.random.Generator, k: int) -> np.ndarray:
+        """``k`` uniform flat indices of stored transitions. Once the ring is full, the oldest row
+        (the next to be overwritten) is left out: a collector process may be writing it now."""
+        if not (self.full and self.rows > 1):
+            return rng.integers(0, len(self), size=k)
+        idx = rng.integers(0, len(self) - self.n_envs, size=k)
+        return idx + (idx >= self.pos * self.n_envs) * self.n_envs
 
     def gather(self, indices: np.ndarray) -> Batch:
         """The batch at flat indices (``t * n_envs + e``), with n-step returns; no weights."""
