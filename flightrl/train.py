@@ -40,9 +40,9 @@ import torch
 
 from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
+from flightrl.collector import Collector
 from flightrl.config import load_toml, merge, to_toml
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
-from flightrl.collector import Collector
 
 
 @dataclass

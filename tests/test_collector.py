@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from flightrl.agents.ddpg import DDPG, preset
-from flightrl.collector import Collector, CollectorError
 from flightrl.cli import main
+from flightrl.collector import Collector, CollectorError
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
 from flightrl.train import load_checkpoint
 
