@@ -5,7 +5,9 @@
 
 Both learners: QuadHover-v0 (the default training env), TD3, the same hidden sizes, batch 256,
 one gradient step per env transition (UTD 1), 2 environments, 1 torch thread. flightrl runs its
-default collection (both envs in one worker process, `train.env_workers = 1`). SB3 runs
+default collection (one collector process that explores, steps both envs and writes the shared
+replay buffer, `train.env_workers = 1`), and, as a second row, collection in the learner's own
+process (`train.env_workers = 0`), which gives the same run bit for bit. SB3 runs
 train_freq=1 and gradient_steps=2 per vector step, i.e. also one update per transition, with both
 of its vector envs, SubprocVecEnv (one process per env) and DummyVecEnv (in-process); the ratio
 is taken against the faster of the two in each repeat.
@@ -30,13 +32,13 @@ import numpy as np
 import torch
 
 
-def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int) -> float:
+def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int, env_workers: int = 1) -> float:
     from flightrl.config import merge
     from flightrl.train import DEFAULT_CONFIG, Trainer, resolve_config
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = resolve_config(None, {
-            "train": {"steps": steps, "seed": seed, "envs": 2, "eval_every": 10**9,
+            "train": {"steps": steps, "seed": seed, "envs": 2, "env_workers": env_workers, "eval_every": 10**9,
                       "checkpoint_every": 10**9, "log_every": 500, "save_buffer": False,
                       "logdir": tmp, "run": "bench"},
             "agent": {"hidden": hidden, "batch_size": 256, "learning_starts": starts,
@@ -132,20 +134,22 @@ def main() -> None:
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args()
     torch.set_num_threads(1)
-    ours, subproc, dummy = [], [], []
+    ours, here, subproc, dummy = [], [], [], []
     a = (args.steps, args.learning_starts, args.hidden)
     for r in range(args.repeats):  # interleaved, so drifting machine load hits all alike
         ours.append(flightrl_sps(*a, r))
+        here.append(flightrl_sps(*a, r, env_workers=0))
         subproc.append(sb3_sps(*a, r, "subproc"))
         dummy.append(sb3_sps(*a, r, "dummy"))
-        print(f"repeat {r}: flightrl {ours[-1]:.0f} steps/s, sb3 subproc {subproc[-1]:.0f}, "
-              f"dummy {dummy[-1]:.0f}", file=sys.stderr)
+        print(f"repeat {r}: flightrl {ours[-1]:.0f} steps/s (in-process collection {here[-1]:.0f}), "
+              f"sb3 subproc {subproc[-1]:.0f}, dummy {dummy[-1]:.0f}", file=sys.stderr)
     upd = update_ms(args.hidden)
     best = [max(a, b) for a, b in zip(subproc, dummy, strict=True)]
     ratios = [a / b for a, b in zip(ours, best, strict=True)]
     res = {
         "command": "python " + " ".join(sys.argv), "hidden": args.hidden, "steps": args.steps,
         "learning_starts": args.learning_starts, "flightrl_sps": ours,
+        "flightrl_in_process_sps": here,
         "sb3_subproc_sps": subproc, "sb3_dummy_sps": dummy,
         "ratio_median": statistics.median(ratios), "load_avg": os.getloadavg(), **upd,
     }
@@ -161,7 +165,8 @@ def main() -> None:
         f"{args.learning_starts}-{args.steps} steps; {args.repeats} interleaved repeats; load "
         f"average at the end {res['load_avg'][0]:.1f}.", "",
         "| learner | steps/s (median) | all repeats | update ms (median) |", "|---|---|---|---|",
-        row("flightrl (1 env worker)", ours, f"{upd['flightrl_update_ms']:.2f}"),
+        row("flightrl (collector process, the default)", ours, f"{upd['flightrl_update_ms']:.2f}"),
+        row("flightrl, collecting in-process (`env_workers = 0`)", here, f"{upd['flightrl_update_ms']:.2f}"),
         row("SB3 TD3, SubprocVecEnv", subproc, f"{upd['sb3_update_ms']:.2f}"),
         row("SB3 TD3, DummyVecEnv", dummy, f"{upd['sb3_update_ms']:.2f}"),
         "", f"**Ratio flightrl / best SB3: {res['ratio_median']:.2f}x** (median of per-repeat ratios "

@@ -457,18 +457,18 @@ class DDPG(UpdateSchedule):
         if cfg.caps_spatial > 0:
             eps = torch.randn(obs.shape, generator=self.gen, device=self.device) * cfg.caps_sigma
             others.append((cfg.caps_spatial, obs + eps))
-        grads = []
+        other_grads = []
         for weight, other_obs in others:
             other, other_tape = forward_saving(self.actor, other_obs)
             grad_gap = (action - other) * (2.0 * weight / len(obs))
             grad_action = grad_action + grad_gap
-            grads.append(backward(self.actor, other_tape, -grad_gap)[0])
-        grads.append(backward(self.actor, tape, grad_action)[0])
-        for more in grads[:-1]:
-            torch._foreach_add_(grads[-1], more)
+            other_grads.append(backward(self.actor, other_tape, -grad_gap)[0])
+        grads, _ = backward(self.actor, tape, grad_action)
+        for more in other_grads:
+            torch._foreach_add_(grads, more)
         if cfg.max_grad_norm is not None:
-            clip_grad_norm_(grads[-1], cfg.max_grad_norm)
-        self.actor_opt.apply(grads[-1])
+            clip_grad_norm_(grads, cfg.max_grad_norm)
+        self.actor_opt.apply(grads)
         return -q.mean()
 
     # --- checkpoints ---------------------------------------------------------------------------
