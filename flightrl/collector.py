@@ -96,7 +96,7 @@ def _serve(conn, make_envs: Callable[[], WorkerVectorEnv], agent: DDPG, buffer: 
         steps = _Steps(make_envs(), agent, buffer)
         conn.send(("ok", None))
         while True:
-            cmd, data = spin_recv(conn)
+            cmd, data = conn.recv()
             if cmd == "close":
                 break
             try:
@@ -133,7 +133,8 @@ class Collector:
 
     ``env_workers``: 0 = all in this process; 1 = one collector process with the envs in it;
     N > 1 = one collector process whose envs step in N `flightrl.vector` processes. Prioritised
-    replay collects in this process (its envs still in ``env_workers`` processes).
+    replay, and platforms without ``fork``, collect in this process (the envs still in
+    ``env_workers`` processes). Moving the buffer to shared memory briefly holds it twice.
     """
 
     def __init__(self, env_fns: list[Callable[[], gym.Env]], agent: DDPG, buffer: ReplayBuffer,
@@ -141,7 +142,8 @@ class Collector:
         if env_workers < 0:
             raise ValueError(f"env_workers must be >= 0, got {env_workers}")
         self.agent, self.buffer = agent, buffer
-        self.in_worker = env_workers >= 1 and not buffer.prioritized
+        self.in_worker = (env_workers >= 1 and not buffer.prioritized
+                          and "fork" in mp.get_all_start_methods())  # the worker shares by fork
         self._conn = self._proc = self._steps = None
         if not self.in_worker:
             self._steps = _Steps(WorkerVectorEnv(env_fns, env_workers, INFO_KEYS), agent, buffer)

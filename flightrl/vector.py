@@ -25,7 +25,7 @@ import numpy as np
 _SAME_STEP = gym.vector.AutoresetMode.SAME_STEP
 
 
-SPIN_S = 0.02  # poll this long before blocking: a process blocked on a pipe wakes up late
+SPIN_S = 0.02  # the trainer polls this long before blocking: a blocked process wakes up late
 
 
 class _WorkerError(RuntimeError):
@@ -33,10 +33,11 @@ class _WorkerError(RuntimeError):
 
 
 def spin_recv(conn):
-    """``conn.recv()``, spinning on ``poll`` for up to SPIN_S first. Trainer and workers expect
-    each other's message within a few ms, and a process that blocked instead takes ~0.1-1 ms to
-    be woken on the 2-core VM: the learner waited 0.29 ms a step for a collector that had 1.5 ms
-    to spare, 9 % of its step (bench/results/train_speed_notes.md)."""
+    """``conn.recv()`` for the trainer's side of a worker pipe: spin on ``poll`` for up to SPIN_S
+    first. The trainer waits for an answer due within a few ms, and a process that blocks
+    instead is woken ~0.1-1 ms late on the 2-core VM. The workers block: one spinning on the
+    other vCPU slowed the learner's update 5-27 %, and their wake-up is hidden behind the
+    learner's updates (bench/results/train_speed_notes.md)."""
     deadline = time.perf_counter() + SPIN_S
     while not conn.poll(0) and time.perf_counter() < deadline:
         pass
@@ -60,7 +61,7 @@ def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list,
         envs = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
         conn.send(("ok", None))
         while True:
-            cmd, data = spin_recv(conn)
+            cmd, data = conn.recv()
             if cmd == "close":
                 break
             try:
