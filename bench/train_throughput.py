@@ -108,15 +108,17 @@ def update_ms(hidden: list[int], n: int = 200) -> dict:
         buf.add(rng.normal(size=obs_dim), rng.uniform(-1, 1, act_dim), rng.normal(),
                 rng.normal(size=obs_dim), False)
     times = []
-    for _ in range(n):
+    for i in range(2 * n):  # the first n warm up (a new process's first ~100 updates run ~2x slower)
         batch = buf.sample(256, rng)
         t0 = time.perf_counter()
         agent.update(batch)
-        times.append(time.perf_counter() - t0)
+        if i >= n:
+            times.append(time.perf_counter() - t0)
     ours = statistics.median(times) * 1e3
     model = TD3("MlpPolicy", env, learning_starts=0, batch_size=256, policy_kwargs={"net_arch": hidden},
                 verbose=0, device="cpu")
     model.learn(total_timesteps=300)  # fills SB3's buffer
+    model.train(gradient_steps=n, batch_size=256)  # warm-up, as for flightrl
     times = []
     for _ in range(n // 10):
         t0 = time.perf_counter()
