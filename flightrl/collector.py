@@ -22,7 +22,6 @@ from __future__ import annotations
 import copy
 import multiprocessing as mp
 import signal
-import traceback
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -31,7 +30,7 @@ import torch
 
 from flightrl.agents.ddpg import DDPG
 from flightrl.agents.replay import ReplayBuffer
-from flightrl.vector import WorkerVectorEnv, spin_recv
+from flightrl.vector import WorkerVectorEnv, serve, spin_recv
 
 INFO_KEYS = ("final_obs", "reward_terms")  # the step infos collection reads
 class _Steps:
@@ -47,6 +46,9 @@ class _Steps:
     def reset(self, seeds: list[int]) -> None:
         self.obs, _ = self.envs.reset(seed=seeds)
         self.ep_return[:] = 0.0
+
+    def close(self) -> None:
+        self.envs.close()
 
     def act(self, step: int) -> np.ndarray:
         return self.agent.explore(self.obs, step)
@@ -84,44 +86,25 @@ class _Steps:
 
 def _serve(conn, make_envs: Callable[[], WorkerVectorEnv], agent: DDPG, buffer: ReplayBuffer,
            actor: torch.nn.Module, parent_ends: list) -> None:
-    """The collector process: answer (command, data) requests until "close" or EOF."""
-    for end in parent_ends:  # inherited by fork: while open here, a dead trainer gives no EOF
-        end.close()
+    """The collector process: explore, step and write the buffer on each "collect" request."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C and SIGTERM are the trainer's to handle
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
     agent.actor = actor  # this process's copy of the agent explores with the published actor
-    steps = None
-    try:
-        steps = _Steps(make_envs(), agent, buffer)
-        conn.send(("ok", None))
-        while True:
-            cmd, data = conn.recv()
-            if cmd == "close":
-                break
-            try:
-                if cmd == "collect":
-                    actions = steps.act(data)
-                    out = (steps.record(actions, steps.envs.step(actions)), buffer.cursor())
-                elif cmd == "reset":
-                    out = steps.reset(data)
-                elif cmd == "call":
-                    out = steps.envs.call(data[0], *data[1])
-                elif cmd == "drain_reward_terms":
-                    out = steps.drain_reward_terms()
-                else:  # "explore_state"
-                    out = (agent.explore_rng.bit_generator.state, agent.noise.state_dict())
-                conn.send(("ok", out))
-            except Exception:  # noqa: BLE001 - reported to the trainer, which raises it
-                conn.send(("error", traceback.format_exc()))
-    except (EOFError, KeyboardInterrupt, BrokenPipeError):
-        pass
-    except Exception:  # noqa: BLE001 - e.g. the envs failed to build
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        if steps is not None:
-            steps.envs.close()
-        conn.close()
+
+    def handle(steps: _Steps, cmd: str, data):
+        if cmd == "collect":
+            actions = steps.act(data)
+            return steps.record(actions, steps.envs.step(actions)), buffer.cursor()
+        if cmd == "reset":
+            return steps.reset(data)
+        if cmd == "call":
+            return steps.envs.call(data[0], *data[1])
+        if cmd == "drain_reward_terms":
+            return steps.drain_reward_terms()
+        return agent.explore_rng.bit_generator.state, agent.noise.state_dict()  # "explore_state"
+
+    serve(conn, lambda: _Steps(make_envs(), agent, buffer), handle, parent_ends)
 
 
 class CollectorError(RuntimeError):
@@ -228,7 +211,7 @@ class Collector:
 
     def close(self) -> None:
         if self._steps is not None:
-            self._steps.envs.close()
+            self._steps.close()
             self._steps = None
         if self._conn is not None:
             try:

@@ -18,6 +18,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -51,38 +52,49 @@ def _select(infos: dict, keys: tuple[str, ...] | None) -> dict:
     return {k: v for k, v in infos.items() if k.lstrip("_") in keys}
 
 
-def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list,
-           info_keys: tuple[str, ...] | None = None) -> None:
-    """Worker loop: own a SyncVectorEnv and answer (command, data) requests."""
+def serve(conn, build: Callable[[], Any], handle: Callable[[Any, str, Any], Any],
+          parent_ends: list) -> None:
+    """A worker process's loop: ``state = build()`` (its ``close()`` is called at the end), then
+    answer each (command, data) request with ("ok", handle(state, command, data)), or ("error",
+    traceback), until "close" or the trainer's end of the pipe closes."""
     for end in parent_ends:  # inherited by fork: while open here, a dead trainer gives no EOF
         end.close()
-    envs = None
+    state = None
     try:
-        envs = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
+        state = build()
         conn.send(("ok", None))
         while True:
             cmd, data = conn.recv()
             if cmd == "close":
                 break
             try:
-                if cmd == "step":
-                    *out, infos = envs.step(data)
-                    out = (*out, _select(infos, info_keys))
-                elif cmd == "reset":
-                    out = envs.reset(seed=data)
-                else:  # "call"
-                    out = envs.call(data[0], *data[1])
-                conn.send(("ok", out))
+                conn.send(("ok", handle(state, cmd, data)))
             except Exception:  # noqa: BLE001 - reported to the trainer, which raises it
                 conn.send(("error", traceback.format_exc()))
     except (EOFError, KeyboardInterrupt, BrokenPipeError):
         pass
-    except Exception:  # noqa: BLE001 - e.g. the env failed to build
+    except Exception:  # noqa: BLE001 - e.g. the envs failed to build
         conn.send(("error", traceback.format_exc()))
     finally:
-        if envs is not None:
-            envs.close()
+        if state is not None:
+            state.close()
         conn.close()
+
+
+def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list,
+           info_keys: tuple[str, ...] | None = None) -> None:
+    """Worker loop: own a SyncVectorEnv and answer "step", "reset" and "call" requests."""
+
+    def handle(envs: gym.vector.SyncVectorEnv, cmd: str, data):
+        if cmd == "step":
+            *out, infos = envs.step(data)
+            return (*out, _select(infos, info_keys))
+        if cmd == "reset":
+            return envs.reset(seed=data)
+        return envs.call(data[0], *data[1])  # "call"
+
+    serve(conn, lambda: gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP), handle,
+          parent_ends)
 
 
 def _merge_infos(parts: list[dict], sizes: list[int]) -> dict:
