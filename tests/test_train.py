@@ -197,3 +197,20 @@ def test_caps_and_attitude_lookahead_train_and_evaluate(tmp_path):
     doc = json.loads((out / "eval.json").read_text())
     (entry,) = doc["manoeuvres"].values()
     assert len(entry["episodes"]) == 1 and entry["episodes"][0]["steps"] > 0
+
+
+@pytest.mark.slow
+def test_default_training_reaches_the_hover_bar(tmp_path):
+    """Issue 4, bar 1: the default `flightrl train` (seed 0, 100k of its 150k steps; the bar came
+    at 30k-80k steps in session 6) gives a policy.pt with position RMSE <= 0.10 m and no crash
+    over 20 episodes from random 1 m / 15 deg offsets, by `flightrl eval`."""
+    cfg = tmp_path / "logdir.toml"  # the embedded default, only written under tmp_path
+    cfg.write_text(f'[train]\nlogdir = "{tmp_path / "logs"}"\n')
+    assert main(["train", "--config", str(cfg), "--steps", "100000", "--no-progress"]) == 0
+    policy = tmp_path / "logs" / "quad-hover" / "policy.pt"
+    assert main(["eval", "--policy", str(policy), "--manoeuvre", "hover:duration=30",
+                 "--episodes", "20", "--init", "pos=1,att=15,vel=0.3,rates=0.3",
+                 "--out", str(tmp_path / "eval")]) == 0
+    agg = json.loads((tmp_path / "eval" / "eval.json").read_text())["manoeuvres"]["hover"]["aggregate"]
+    assert agg["n_episodes"] == 20 and agg["crash_count"] == 0 and agg["success_count"] == 20
+    assert agg["metrics"]["pos_rmse_m"]["mean"] <= 0.10, agg["metrics"]["pos_rmse_m"]
