@@ -33,6 +33,8 @@ from flightrl.agents.replay import ReplayBuffer
 from flightrl.vector import WorkerVectorEnv, serve, spin_recv
 
 INFO_KEYS = ("final_obs", "reward_terms")  # the step infos collection reads
+
+
 class _Steps:
     """Collection where the envs are: explore, then record the env step's results."""
 
