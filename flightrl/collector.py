@@ -30,7 +30,7 @@ import torch
 
 from flightrl.agents.ddpg import DDPG
 from flightrl.agents.replay import ReplayBuffer
-from flightrl.vector import WorkerVectorEnv, serve, spin_recv
+from flightrl.vector import Worker, WorkerVectorEnv, serve
 
 INFO_KEYS = ("final_obs", "reward_terms")  # the step infos collection reads
 
@@ -129,7 +129,8 @@ class Collector:
         self.agent, self.buffer = agent, buffer
         self.in_worker = (env_workers >= 1 and not buffer.prioritized
                           and "fork" in mp.get_all_start_methods())  # the worker shares by fork
-        self._conn = self._proc = self._steps = None
+        self._worker: Worker | None = None
+        self._steps: _Steps | None = None
         if not self.in_worker:
             self._steps = _Steps(WorkerVectorEnv(env_fns, env_workers, INFO_KEYS), agent, buffer)
             return
@@ -141,12 +142,7 @@ class Collector:
         def make_envs() -> WorkerVectorEnv:
             return WorkerVectorEnv(env_fns, inner, INFO_KEYS)
 
-        ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, daemon=True,
-                                 args=(child, make_envs, agent, buffer, shared, [self._conn]))
-        self._proc.start()
-        child.close()
+        self._worker = Worker(mp.get_context("fork"), _serve, (make_envs, agent, buffer, shared))
         self._request(None)  # the envs were built
 
     # ------------------------------------------------------------------------- transport
@@ -154,15 +150,14 @@ class Collector:
         """Send ``message`` (None: only receive) and return the worker's answer."""
         try:
             if message is not None:
-                self._conn.send(message)
-            status, out = spin_recv(self._conn)
-        except (EOFError, BrokenPipeError, ConnectionResetError):
+                self._worker.conn.send(message)
+            return self._worker.receive(CollectorError, "the collector")
+        except BrokenPipeError:
             self.close()
             raise CollectorError("the collector process died") from None
-        if status == "error":
+        except CollectorError:
             self.close()
-            raise CollectorError(f"the collector process failed:\n{out}")
-        return out
+            raise
 
     # ------------------------------------------------------------------------------- API
     def reset(self, seeds: list[int]) -> None:
@@ -177,7 +172,7 @@ class Collector:
         if self.in_worker:
             with torch.no_grad():
                 torch._foreach_copy_(*self._publish)
-            self._conn.send(("collect", step))
+            self._worker.conn.send(("collect", step))
         else:
             self._actions = self._steps.act(step)
             self._steps.envs.step_async(self._actions)
@@ -215,18 +210,9 @@ class Collector:
         if self._steps is not None:
             self._steps.close()
             self._steps = None
-        if self._conn is not None:
-            try:
-                self._conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-            self._conn.close()
-            self._conn = None
-        if self._proc is not None:
-            self._proc.join(timeout=5)
-            if self._proc.is_alive():
-                self._proc.terminate()
-            self._proc = None
+        if self._worker is not None:
+            self._worker.stop()
+            self._worker = None
 
     def __del__(self) -> None:
         try:

@@ -376,16 +376,16 @@ class Trainer:
                 "signal": self._stop_signal, "last_eval": last_eval, "best_score": best}
 
     # ---------------------------------------------------------------------------- pieces
-    def _apply_curriculum(self, envs: Collector, step: int) -> None:
+    def _apply_curriculum(self, collector: Collector, step: int) -> None:
         t = self.cfg.train
         if t.curriculum_steps <= 0:
             return
         frac = min(1.0, step / t.curriculum_steps)
         scale = t.curriculum_start + (1.0 - t.curriculum_start) * frac
-        envs.call("set_init_scale", scale)
+        collector.call("set_init_scale", scale)
         if t.curriculum_pos_weight > 0:
             w0 = self.cfg.env.reward.pos
-            envs.call("set_reward_weight", "pos", w0 + (t.curriculum_pos_weight - w0) * frac)
+            collector.call("set_reward_weight", "pos", w0 + (t.curriculum_pos_weight - w0) * frac)
 
     def _eval_round(self, step: int, best: float, t_start: float, mlog: MetricsLog) -> tuple[dict, float]:
         """Evaluate the online actor and its Polyak-averaged target; keep the better as

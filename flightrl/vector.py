@@ -81,8 +81,44 @@ def serve(conn, build: Callable[[], Any], handle: Callable[[Any, str, Any], Any]
         conn.close()
 
 
-def _serve(conn, env_fns: list[Callable[[], gym.Env]], parent_ends: list,
-           info_keys: tuple[str, ...] | None = None) -> None:
+class Worker:
+    """The trainer's end of one :func:`serve` process: start it, receive its answers, stop it.
+
+    ``target(child_conn, *args, parent_ends)`` runs in the child; ``parent_ends`` are this and
+    ``siblings``' pipe ends, which the child closes (so a dead trainer gives it EOF).
+    """
+
+    def __init__(self, ctx, target: Callable, args: tuple, siblings: list[Worker] = ()) -> None:
+        self.conn, child = ctx.Pipe()
+        ends = [w.conn for w in siblings] + [self.conn]
+        self.proc = ctx.Process(target=target, args=(child, *args, ends), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def receive(self, error: type[Exception], name: str):
+        """The next answer; ``error`` ("{name} process died" / "{name} failed: traceback")."""
+        try:
+            status, out = spin_recv(self.conn)
+        except (EOFError, BrokenPipeError, ConnectionResetError):
+            raise error(f"{name} process died") from None
+        if status == "error":
+            raise error(f"{name} failed:\n{out}")
+        return out
+
+    def stop(self) -> None:
+        """Ask it to close, then join it (terminate after 5 s)."""
+        try:
+            self.conn.send(("close", None))
+        except (BrokenPipeError, OSError):
+            pass
+        self.conn.close()
+        self.proc.join(timeout=5)
+        if self.proc.is_alive():
+            self.proc.terminate()
+
+
+def _serve(conn, env_fns: list[Callable[[], gym.Env]], info_keys: tuple[str, ...] | None,
+           parent_ends: list) -> None:
     """Worker loop: own a SyncVectorEnv and answer "step", "reset" and "call" requests."""
 
     def handle(envs: gym.vector.SyncVectorEnv, cmd: str, data):
@@ -129,8 +165,7 @@ class WorkerVectorEnv:
         self.num_envs = len(env_fns)
         self._local = None
         self._info_keys = info_keys
-        self._conns: list = []
-        self._procs: list = []
+        self._workers: list[Worker] = []
         if workers == 0:
             self._local = gym.vector.SyncVectorEnv(env_fns, autoreset_mode=_SAME_STEP)
             self._sizes = [self.num_envs]
@@ -139,30 +174,22 @@ class WorkerVectorEnv:
             self._sizes = [len(c) for c in chunks]
             ctx = mp.get_context("fork" if os.name != "nt" else "spawn")
             for chunk in chunks:
-                parent, child = ctx.Pipe()
-                self._conns.append(parent)
-                proc = ctx.Process(target=_serve, daemon=True,
-                                   args=(child, [env_fns[i] for i in chunk], self._conns, info_keys))
-                proc.start()
-                child.close()
-                self._procs.append(proc)
+                self._workers.append(Worker(ctx, _serve, ([env_fns[i] for i in chunk], info_keys),
+                                            self._workers))
             self._receive()  # each worker built its envs
         self._pending = None
 
     # ------------------------------------------------------------------------- transport
+    @property
+    def _procs(self) -> list:
+        return [w.proc for w in self._workers]
+
     def _receive(self) -> list:
-        results = []
-        for conn in self._conns:
-            try:
-                status, out = spin_recv(conn)
-            except EOFError:
-                self.close()
-                raise _WorkerError("an environment worker process died") from None
-            if status == "error":
-                self.close()
-                raise _WorkerError(f"an environment worker failed:\n{out}")
-            results.append(out)
-        return results
+        try:
+            return [w.receive(_WorkerError, "an environment worker") for w in self._workers]
+        except _WorkerError:
+            self.close()
+            raise
 
     def _split(self, values) -> list:
         return np.split(np.asarray(values), np.cumsum(self._sizes)[:-1])
@@ -171,9 +198,9 @@ class WorkerVectorEnv:
     def reset(self, seed: list[int] | None = None):
         if self._local is not None:
             return self._local.reset(seed=seed)
-        seeds = self._split(seed) if seed is not None else [None] * len(self._conns)
-        for conn, s in zip(self._conns, seeds, strict=True):
-            conn.send(("reset", None if s is None else [int(x) for x in s]))
+        seeds = self._split(seed) if seed is not None else [None] * len(self._workers)
+        for w, s in zip(self._workers, seeds, strict=True):
+            w.conn.send(("reset", None if s is None else [int(x) for x in s]))
         parts = self._receive()
         return np.concatenate([p[0] for p in parts]), _merge_infos([p[1] for p in parts], self._sizes)
 
@@ -181,8 +208,8 @@ class WorkerVectorEnv:
         if self._local is not None:
             self._pending = actions
             return
-        for conn, a in zip(self._conns, self._split(actions), strict=True):
-            conn.send(("step", a))
+        for w, a in zip(self._workers, self._split(actions), strict=True):
+            w.conn.send(("step", a))
 
     def step_wait(self):
         if self._local is not None:
@@ -202,25 +229,17 @@ class WorkerVectorEnv:
         """Call method `name` of every env; its results in env order."""
         if self._local is not None:
             return self._local.call(name, *args)
-        for conn in self._conns:
-            conn.send(("call", (name, args)))
+        for w in self._workers:
+            w.conn.send(("call", (name, args)))
         return tuple(x for part in self._receive() for x in part)
 
     def close(self) -> None:
         if self._local is not None:
             self._local.close()
             self._local = None
-        for conn in self._conns:
-            try:
-                conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-            conn.close()
-        for proc in self._procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
-        self._conns, self._procs = [], []
+        for w in self._workers:
+            w.stop()
+        self._workers = []
 
     def __del__(self) -> None:
         try:

@@ -24,8 +24,7 @@ class FastAdam(torch.optim.Adam):
         except (RuntimeError, TypeError, ValueError):  # no fused kernel for this device
             super().__init__(params, lr=lr, foreach=True)
         self._lists: tuple[list, list, list, list] | None = None
-        self._state_lists()  # now, not in apply(): state made under inference_mode could not
-        # be updated in place outside it
+        self._state_lists()  # now: state first made inside inference_mode could not change outside
 
     def load_state_dict(self, state_dict: dict) -> None:
         super().load_state_dict(state_dict)
