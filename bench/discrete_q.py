@@ -5,7 +5,7 @@ discrete envs, and DDPG on the continuous-collective altitude task for compariso
     python bench/discrete_q.py --only altitude      # runs whose name contains "altitude"
     python bench/discrete_q.py --report             # rewrite the .md from the JSON
 
-Each run trains with `flightrl.train_discrete` (the code behind `flightrl train --algo ...`)
+Each run trains with `flightrl.training.discrete` (the code behind `flightrl train --algo ...`)
 into logs/bench-discrete/<run>/, evaluating the greedy controller every `eval_every` decisions
 on 10 episodes (seeds 10000+); steps to the bar = the first evaluation at the bar. The best
 policy is then evaluated on 20 fresh episodes (seeds 0-19). Bars: altitude hold, every episode's
@@ -28,8 +28,8 @@ import torch
 
 from flightrl.agents.ddpg import DDPG, preset
 from flightrl.envs.discrete import AltitudeConfig, QuadAltitudeDiscreteEnv
-from flightrl.train import MetricsLog
-from flightrl.train_discrete import (
+from flightrl.training.offpolicy import MetricsLog
+from flightrl.training.discrete import (
     ALT_BAR_M,
     evaluate_discrete,
     json_safe,

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from flightrl import atomic
-from flightrl.evaluate import STANDARD_SUITE, run_suite
+from flightrl.evaluation.evaluate import STANDARD_SUITE, run_suite
 from flightrl.manoeuvres import make, save_csv
 
 

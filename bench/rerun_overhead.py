@@ -29,10 +29,10 @@ import time
 from pathlib import Path
 
 from flightrl import flightlog
-from flightrl.control.pid import make_controller
+from flightrl.control.registry import make_controller
 from flightrl.envs import FlightEnv
-from flightrl.metrics import episode_metrics
-from flightrl.rollout import rollout, track
+from flightrl.evaluation.metrics import episode_metrics
+from flightrl.envs.rollout import rollout, track
 from flightrl.viz.rerun import RerunSink
 
 MODES = ("off", "save", "save+flush")

@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from flightrl.agents.replay import ReplayBuffer  # noqa: E402
 from flightrl.envs import FlightEnv  # noqa: E402
-from flightrl.sim import Simulator  # noqa: E402
+from flightrl.sim.jsbsim import Simulator  # noqa: E402
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 AIRCRAFT = ("quadrotor", "rc-heli")

@@ -6,7 +6,7 @@
 Each measurement is a fresh `flightrl` process, as a user runs it, timed on the wall clock:
 
 1. Sweep: 4 short trials (the default hover config, `--steps` env steps each, 2 evaluations)
-   run three ways: directly, one after the other, without Ray (`flightrl.sweep.run_trial` in
+   run three ways: directly, one after the other, without Ray (`flightrl.training.sweep.run_trial` in
    one process: the baseline); `flightrl sweep --max-concurrent 1`; `--max-concurrent 2`.
    Ray's overhead = serial Ray sweep - direct; the concurrency speed-up = serial / concurrent.
 2. Ray start-up alone: `import ray` + `ray.init` (local instance, 2 CPUs) + `ray.shutdown`.
@@ -57,7 +57,7 @@ learning_starts = 500
 
 DIRECT = """
 import sys
-from flightrl.sweep import load_sweep, run_trial, _trial_spec
+from flightrl.training.sweep import load_sweep, run_trial, _trial_spec
 sw = load_sweep(sys.argv[1])
 for t in sw.trials:
     run_trial(_trial_spec(sw, t, 1))
@@ -66,7 +66,7 @@ for t in sw.trials:
 RAY_START = """
 import time
 t0 = time.perf_counter()
-from flightrl.parallel import start_ray
+from flightrl.evaluation.parallel import start_ray
 import ray
 t1 = time.perf_counter()
 start_ray(num_cpus=2)

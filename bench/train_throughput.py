@@ -33,8 +33,8 @@ import torch
 
 
 def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int, env_workers: int = 1) -> float:
-    from flightrl.config import merge
-    from flightrl.train import DEFAULT_CONFIG, Trainer, resolve_config
+    from flightrl.training.config import merge
+    from flightrl.training.offpolicy import DEFAULT_CONFIG, Trainer, resolve_config
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = resolve_config(None, {
@@ -59,7 +59,7 @@ def sb3_sps(steps: int, starts: int, hidden: list[int], seed: int, vec: str = "s
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from flightrl.train import DEFAULT_CONFIG
+    from flightrl.training.offpolicy import DEFAULT_CONFIG
 
     env_kwargs = {"action_scale": DEFAULT_CONFIG.env.action_scale}
 

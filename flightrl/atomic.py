@@ -2,7 +2,7 @@
 
 A reader (or a resumed run) sees the old file or the new one, never half of one. On failure
 (disk full, read-only) the temp file is removed, the target is untouched and the OSError names
-the target. Temp files are `.<name>.tmp<pid>`: `flightrl.train` sweeps up those of killed runs.
+the target. Temp files are `.<name>.tmp<pid>`: `flightrl.training.offpolicy` sweeps up those of killed runs.
 """
 
 from __future__ import annotations

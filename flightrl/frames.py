@@ -2,7 +2,7 @@
 
 Public convention everywhere in flightrl: world frame ENU (x east, y north, z up), body frame FLU
 (x forward, y left, z up), quaternions (w, x, y, z) rotating body vectors into the world frame.
-JSBSim works in NED / FRD; the conversions live here and are used by `flightrl.sim` only.
+JSBSim works in NED / FRD; the conversions live here and are used by `flightrl.sim.jsbsim` only.
 
 All functions accept a single item (shape (4,), (3,), (3, 3)) or a batch with leading axis N.
 """

@@ -1,4 +1,4 @@
-"""flightrl.collector: collecting in a worker process changes nothing but the speed."""
+"""flightrl.training.collector: collecting in a worker process changes nothing but the speed."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import torch
 
 from flightrl.agents.ddpg import DDPG, preset
 from flightrl.cli import main
-from flightrl.collector import Collector, CollectorError
+from flightrl.training.collector import Collector, CollectorError
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
-from flightrl.train import load_checkpoint
+from flightrl.training.offpolicy import load_checkpoint
 
 # A ring of 600 transitions filled 3 times over: the worker overwrites rows while the learner
 # samples. OU noise, so the worker's noise state must come back for the checkpoint too.

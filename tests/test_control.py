@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from flightrl.control.pid import PIDController, make_controller
+from flightrl.control.pid import PIDController
+from flightrl.control.registry import make_controller
 from flightrl.envs import FlightEnv
-from flightrl.rollout import rollout
-from flightrl.sim import InitialState
+from flightrl.envs.rollout import rollout
+from flightrl.sim.jsbsim import InitialState
 
 
 @pytest.mark.parametrize("offset", [[1.0, 0.0, 0.0], [0.0, -0.6, 0.8], [-0.577, 0.577, -0.577]])

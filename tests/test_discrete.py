@@ -17,7 +17,7 @@ from flightrl.agents.qtable import QTable, QTableConfig
 from flightrl.cli import main
 from flightrl.envs import DISCRETE_ENV_IDS
 from flightrl.envs.discrete import DIRECTIONS, QuadAltitudeDiscreteEnv, QuadWaypointsDiscreteEnv
-from flightrl.train_discrete import evaluate_discrete, load_discrete_policy, resolve_config
+from flightrl.training.discrete import evaluate_discrete, load_discrete_policy, resolve_config
 
 ALT, WPT = "flightrl/QuadAltitudeDiscrete-v0", "flightrl/QuadWaypointsDiscrete-v0"
 

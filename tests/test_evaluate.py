@@ -14,7 +14,7 @@ import pytest
 
 from flightrl import flightlog
 from flightrl.cli import main
-from flightrl.evaluate import (
+from flightrl.evaluation.evaluate import (
     SCHEMA,
     STANDARD_SUITE,
     SuiteEntry,

@@ -17,8 +17,8 @@ from flightrl import flightlog
 from flightrl.agents.replay import ReplayBuffer
 from flightrl.cli import main
 from flightrl.envs import ENV_IDS, EnvConfig, FlightEnv, RewardWeights
-from flightrl.fly import fly
-from flightrl.replay import (
+from flightrl.evaluation.fly import fly
+from flightrl.logs.replay import (
     TOLERANCE,
     initial_state_from_log,
     prefill_buffer,

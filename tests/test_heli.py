@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import flightrl  # noqa: F401  (registers the envs)
-from flightrl.aircraft import AIRCRAFT, RC_HELI, HelicopterSpec
+from flightrl.sim.aircraft import AIRCRAFT, RC_HELI, HelicopterSpec
 from flightrl.control.heli import HeliController
-from flightrl.control.pid import make_controller
+from flightrl.control.registry import make_controller
 from flightrl.envs import FlightEnv
-from flightrl.sim import InitialState, Simulator
+from flightrl.sim.jsbsim import InitialState, Simulator
 
 HOVER_20S = {"aircraft": "rc-heli", "manoeuvre": "hover:duration=20", "origin_agl": 10.0,
              "init": {"pos": 0.0, "att": 0.0, "vel": 0.0, "rates": 0.0}}
@@ -37,7 +37,7 @@ def sim():
 
 
 def test_rc_heli_loads_with_nothing_printed():
-    code = "import flightrl.sim; flightrl.sim.Simulator('rc-heli')"
+    code = "import flightrl.sim.jsbsim; flightrl.sim.jsbsim.Simulator('rc-heli')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout == "" and out.stderr == ""
@@ -168,7 +168,7 @@ def ah1s_env():
 
 
 def test_ah1s_startup_trims_on_the_ground_lifts_off_and_snapshots_hover(ah1s_env):
-    from flightrl.aircraft import AH1S
+    from flightrl.sim.aircraft import AH1S
 
     s = AH1S.startup
     assert s["ground_trim"] is True

@@ -10,7 +10,7 @@ import pytest
 
 from flightrl.cli import main
 from flightrl.control.heli import HeliController
-from flightrl.evaluate import (
+from flightrl.evaluation.evaluate import (
     AH1S_SUITE,
     FT,
     RC_HELI_SUITE,
@@ -23,7 +23,7 @@ from flightrl.evaluate import (
 )
 from flightrl.frames import quat_from_axis_angle, quat_to_rotmat
 from flightrl.manoeuvres import Hover, make
-from flightrl.metrics import Track, episode_metrics
+from flightrl.evaluation.metrics import Track, episode_metrics
 
 QUIET = {"pos": 0.0, "att": 0.0, "vel": 0.0, "rates": 0.0}
 

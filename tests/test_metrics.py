@@ -1,4 +1,4 @@
-"""Tests for flightrl.metrics against hand-computed values on synthetic tracks."""
+"""Tests for flightrl.evaluation.metrics against hand-computed values on synthetic tracks."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-import flightrl.metrics as metrics_mod
+import flightrl.evaluation.metrics as metrics_mod
 from flightrl.frames import quat_from_axis_angle, quat_from_euler
-from flightrl.metrics import Track, aggregate, episode_metrics, format_table
+from flightrl.evaluation.metrics import Track, aggregate, episode_metrics, format_table
 
 DT = 0.001
 

@@ -60,7 +60,7 @@ def test_parallel_processes_equal_serial(serial, tmp_path):
 
 
 def test_single_manoeuvre_parallel_equals_serial(tmp_path):
-    from flightrl.evaluate import _json_safe, evaluate
+    from flightrl.evaluation.evaluate import _json_safe, evaluate
 
     kw = dict(episodes=9, seed=7, init={"pos": 0.5})  # 2 workers: chunks of 2 seeds (and 1)
     a = evaluate("pid", "step:dx=1,hold=2", **kw)
@@ -83,9 +83,9 @@ def test_bad_parallel_options(tmp_path, capsys, argv, message):
 
 
 def test_without_ray_the_ray_backend_says_how_to_install(tmp_path, capsys, monkeypatch):
-    import flightrl.parallel
+    import flightrl.evaluation.parallel
 
-    monkeypatch.setattr(flightrl.parallel, "ray_installed", lambda: False)
+    monkeypatch.setattr(flightrl.evaluation.parallel, "ray_installed", lambda: False)
     rc = main(["eval", "--controller", "pid", "--manoeuvre", "hover:duration=1", "--episodes", "2",
                "--out", str(tmp_path), "--workers", "2", "--backend", "ray"])
     assert rc == 2 and 'pip install "flightrl[ray]"' in capsys.readouterr().err

@@ -7,9 +7,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from flightrl.envs.flight_env import FlightEnv
-from flightrl.evaluate import evaluate
+from flightrl.evaluation.evaluate import evaluate
 from flightrl.manoeuvres import RandomCurve, RandomReferences, ReferenceDistribution, make
-from flightrl.wind import make_wind
+from flightrl.sim.wind import make_wind
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from flightrl.cli import main
-from flightrl.sweep import load_sweep, trial_summary
+from flightrl.training.sweep import load_sweep, trial_summary
 
 # Trials of a few hundred steps: 1 env, a tiny network, an evaluation every 150 steps.
 FAST = """
@@ -51,7 +51,7 @@ def local_ray():
     pytest.importorskip("ray.tune")
     import ray
 
-    from flightrl.parallel import start_ray
+    from flightrl.evaluation.parallel import start_ray
 
     owned = start_ray(num_cpus=2)
     yield ray.get_runtime_context().gcs_address
@@ -122,7 +122,7 @@ def test_resume_after_killing_the_driver_skips_the_finished_trial(local_ray, tmp
         proc.stderr.close()
     assert (d / "c00-s0" / "done.json").is_file() and not (d / "c01-s0" / "done.json").exists()
     finished = {p: p.read_bytes() for p in (d / "c00-s0").rglob("*") if p.is_file()}
-    from flightrl.sweep import run_sweep
+    from flightrl.training.sweep import run_sweep
 
     res = run_sweep(cfg, resume=True)
     # The finished trial was not touched; the other one continued from its checkpoint.
@@ -179,7 +179,7 @@ def test_asha_sweep_marks_stopped_trials_done(local_ray, tmp_path):
 def test_schedulers(local_ray, tmp_path):
     from ray.tune.schedulers import ASHAScheduler, MedianStoppingRule
 
-    from flightrl.sweep import _scheduler
+    from flightrl.training.sweep import _scheduler
 
     for kind, cls in (("asha", ASHAScheduler), ("median", MedianStoppingRule)):
         sweep = load_sweep(_sweep_file(tmp_path, f'[scheduler]\nkind = "{kind}"\nmetric = "pos_rmse_m"'))
@@ -239,9 +239,9 @@ def test_missing_sweep_file_and_help(tmp_path, capsys):
 
 
 def test_without_ray_sweep_says_how_to_install(tmp_path, capsys, monkeypatch):
-    import flightrl.parallel
+    import flightrl.evaluation.parallel
 
-    monkeypatch.setattr(flightrl.parallel, "ray_installed", lambda: False)
+    monkeypatch.setattr(flightrl.evaluation.parallel, "ray_installed", lambda: False)
     assert main(["sweep", "--config", str(_sweep_file(tmp_path, ""))]) == 2
     assert 'pip install "flightrl[ray]"' in capsys.readouterr().err
 

@@ -41,13 +41,13 @@ from hypothesis import strategies as st
 import flightrl  # noqa: F401  (registers the env ids)
 from flightrl.agents.ddpg import POLICY_FORMAT, load_policy, make_actor
 from flightrl.agents.replay import ReplayBuffer
-from flightrl.aircraft import AIRCRAFT
+from flightrl.sim.aircraft import AIRCRAFT
 from flightrl.cli import main
-from flightrl.config import load_toml, to_toml
+from flightrl.training.config import load_toml, to_toml
 from flightrl.envs import ENV_IDS, FlightEnv
 from flightrl.manoeuvres import MANOEUVRES, load_csv, make
-from flightrl.train import DEFAULT_CONFIG, MetricsLog, load_checkpoint, resolve_config
-from flightrl.wind import make_wind
+from flightrl.training.offpolicy import DEFAULT_CONFIG, MetricsLog, load_checkpoint, resolve_config
+from flightrl.sim.wind import make_wind
 
 ROOT = Path(__file__).resolve().parents[1]
 REASONS = {"ground contact", "extreme body rate", "extreme speed", "nan",

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from flightrl import frames
-from flightrl.aircraft import QUADROTOR, get_aircraft
-from flightrl.sim import InitialState, Simulator
+from flightrl.sim.aircraft import QUADROTOR, get_aircraft
+from flightrl.sim.jsbsim import InitialState, Simulator
 
 HOVER = {p: 0.5 for p in QUADROTOR.control_props}
 
@@ -20,7 +20,7 @@ def sim():
 
 def test_loading_prints_nothing():
     code = (
-        "from flightrl.sim import InitialState, Simulator\n"
+        "from flightrl.sim.jsbsim import InitialState, Simulator\n"
         "s = Simulator('quadrotor', 1000)\n"
         "s.reset(InitialState(), {'fcs/motor-cmd-norm[0]': 0.5}, 0.1)\n"
         "s.step(100)\n"

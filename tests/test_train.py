@@ -14,7 +14,7 @@ import torch
 
 from flightrl.agents.ddpg import load_policy
 from flightrl.cli import main
-from flightrl.train import load_checkpoint, resolve_config
+from flightrl.training.offpolicy import load_checkpoint, resolve_config
 
 FAST = """
 [train]

@@ -1,4 +1,4 @@
-"""flightrl.vector: the same transitions whatever the number of worker processes."""
+"""flightrl.training.vector: the same transitions whatever the number of worker processes."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
-from flightrl.vector import WorkerVectorEnv
+from flightrl.training.vector import WorkerVectorEnv
 
 
 def _fns(n):
@@ -100,7 +100,7 @@ def test_workers_exit_when_the_trainer_is_killed():
     code = (
         "import sys, time\n"
         "from flightrl.envs.flight_env import FlightEnv\n"
-        "from flightrl.vector import WorkerVectorEnv\n"
+        "from flightrl.training.vector import WorkerVectorEnv\n"
         "envs = WorkerVectorEnv([FlightEnv] * 3, workers=2)\n"
         "print(*[p.pid for p in envs._procs], flush=True)\n"
         "time.sleep(600)\n"

@@ -1,4 +1,4 @@
-"""Tests for flightrl.wind: spec parsing, steady/gust geometry, Dryden statistics, determinism."""
+"""Tests for flightrl.sim.wind: spec parsing, steady/gust geometry, Dryden statistics, determinism."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from flightrl.wind import FT, dryden_scales, enu_to_ned_fps, make_wind
+from flightrl.sim.wind import FT, dryden_scales, enu_to_ned_fps, make_wind
 
 
 def _run(wind, n, dt=0.02, alt=2.0, airspeed=0.0, t0=0.0):

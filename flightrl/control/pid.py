@@ -121,19 +121,3 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
-
-
-CONTROLLERS = {"pid": PIDController}
-
-
-def make_controller(name: str, env):
-    try:
-        cls = CONTROLLERS[name]
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; available: {', '.join(CONTROLLERS)}") from None
-    # --- helicopters (issue 6): "pid" is the helicopter baseline for HelicopterSpec aircraft ---
-    if name == "pid" and hasattr(env.unwrapped.spec_aircraft, "heli_model"):
-        from flightrl.control.heli import HeliController
-
-        cls = HeliController
-    return cls(env)

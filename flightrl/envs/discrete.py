@@ -44,7 +44,7 @@ import numpy as np
 from flightrl import frames
 from flightrl.control.pid import PIDController, position_loop
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
-from flightrl.sim import InitialState
+from flightrl.sim.jsbsim import InitialState
 
 OBS_BOUND = 10.0  # continuous observations are clipped to +-this (m, m/s)
 

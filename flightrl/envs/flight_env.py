@@ -13,6 +13,9 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
     rotor_speed    R     (helicopters only) rotor rpm / nominal - 1
     att_lookahead  6K    (only with `lookahead_att`) R_ref(t + k h)^T R for k = 1..K, 6-D as
                          att_error_6d: the attitude the reference is about to ask for
+    pos_integral   3     (only with `pos_integral` > 0) R^T I, where I is the world-frame
+                         integral of p - p_ref over the episode, m s, each axis clipped to
+                         +-pos_integral: what lets a policy remove a steady offset
 
 `env.obs_layout` lists (name, start, end) of each block; with the default K = 5 and a quadrotor
 the observation has 43 elements.
@@ -44,10 +47,10 @@ import gymnasium as gym
 import numpy as np
 
 from flightrl import frames
-from flightrl.aircraft import AircraftSpec, get_aircraft
+from flightrl.sim.aircraft import AircraftSpec, get_aircraft
 from flightrl.manoeuvres import Reference, ReferenceDistribution
-from flightrl.sim import InitialState, Simulator
-from flightrl.wind import make_wind
+from flightrl.sim.jsbsim import InitialState, Simulator
+from flightrl.sim.wind import make_wind
 
 OBS_BOUND = 100.0  # observation elements are clipped to +-this (rotation entries to +-1)
 MAX_SUBSTEPS = 1000  # sim steps per agent step
@@ -117,6 +120,9 @@ class EnvConfig:
     lookahead: int = 5
     lookahead_s: float = 0.5
     lookahead_att: bool = False  # also observe the reference attitude at the look-ahead points
+    # Observe the integral of the position error (m s), each world axis clipped to +- this
+    # bound (anti-windup); 0 = off. Integral action removes a steady offset.
+    pos_integral: float = 0.0
     origin_agl: float | None = None  # m, start point above the ground; None = the aircraft's
     max_pos_error: float = 3.0  # m, beyond this the episode is terminated
     action_scale: float = 1.0  # fraction of each control's range on either side of hover
@@ -128,7 +134,7 @@ class EnvConfig:
     init: InitRanges = field(default_factory=InitRanges)
 
     def validate(self) -> None:
-        for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale"):
+        for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale", "pos_integral"):
             v = getattr(self, key)
             if v is not None and not math.isfinite(v):
                 raise ValueError(f"{key} must be finite, got {v}")
@@ -157,6 +163,8 @@ class EnvConfig:
             raise ValueError(f"lead_in_s must be >= 0, got {self.lead_in_s}")
         if not 0.0 <= self.random_start < 1.0:
             raise ValueError(f"random_start must be in [0, 1), got {self.random_start}")
+        if not 0.0 <= self.pos_integral <= 100.0:
+            raise ValueError(f"pos_integral must be in [0, 100] m s (0 = off), got {self.pos_integral}")
         if not 0.0 < self.action_scale <= 1.0:
             raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale}")
         if not self.max_pos_error > 0:  # inf: never; nan would silently mean never too
@@ -260,6 +268,8 @@ class FlightEnv(gym.Env):
             sizes.append(("rotor_speed", len(self._rpm_nodes)))
         if self.config.lookahead_att:
             sizes.append(("att_lookahead", 6 * self.config.lookahead))
+        if self.config.pos_integral > 0:
+            sizes.append(("pos_integral", 3))
         out, i = [], 0
         for name, n in sizes:
             out.append((name, i, i + n))
@@ -326,6 +336,7 @@ class FlightEnv(gym.Env):
         self.state = self.spec_aircraft.reset(self.sim, ic, hover_controls)  # spin-up; issue 6
         self.step_index = k
         self._prev = [0.0] * self.n_act
+        self._integral, self._integral_step = [0.0, 0.0, 0.0], k
         self._apply_wind()
         obs = self._observation()
         return obs, {"t": k * self.dt, "initial_state": ic.as_dict(), "reference": self.reference.spec}
@@ -430,6 +441,8 @@ class FlightEnv(gym.Env):
         if self.config.lookahead_att:  # R_ref(t + k h)^T R, its first two columns (opt-in: numpy)
             ahead = self._ref["rot_ahead_t"][i] @ np.reshape(rot, (3, 3))
             o += ahead[:, :, :2].transpose(0, 2, 1).ravel().tolist()
+        if self.config.pos_integral > 0:
+            o += self._integrate(p0 - s[0], p1 - s[1], p2 - s[2], rot)
         obs = np.array(o, np.float32)
         if max(o) > OBS_BOUND or min(o) < -OBS_BOUND:  # rare (a crash): skip two numpy calls
             np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
@@ -444,6 +457,19 @@ class FlightEnv(gym.Env):
             "smooth": sum((x - y) * (x - y) for x, y in zip(action, prev, strict=True)),
         }
         return obs, terms
+
+    def _integrate(self, a: float, b: float, c: float, rot) -> list[float]:
+        """Add one step of the world-frame position error (m) to the clipped integral; return
+        the integral in the body frame, m s. Observing the state again (a reset) adds nothing."""
+        acc = self._integral
+        if self.step_index != self._integral_step:
+            lim, dt = self.config.pos_integral, self.dt
+            acc[:] = [min(lim, max(-lim, x + e * dt)) if math.isfinite(e) else x
+                      for x, e in zip(acc, (a, b, c), strict=True)]
+            self._integral_step = self.step_index
+        a, b, c = acc
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        return [a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22]
 
     def _observation(self) -> np.ndarray:
         return self._observe(self.state, self._prev)[0]
@@ -473,7 +499,7 @@ class FlightEnv(gym.Env):
 
 
 # ------------------------------------------------------------------------------------------------
-# render_mode="rerun" (added for flightrl.replay / flightrl.viz.rerun; FlightEnv itself only holds
+# render_mode="rerun" (added for flightrl.logs.replay / flightrl.viz.rerun; FlightEnv itself only holds
 # `self._rerun` and calls render()/close() on it).
 
 
@@ -481,7 +507,7 @@ class _RerunRender:
     """Records a FlightEnv's episodes and sends them to Rerun (`render_mode="rerun"`).
 
     The env's ``step`` / ``reset`` are wrapped on the instance, so envs without rendering pay
-    nothing. Each step goes into an `EpisodeRecorder` with the fields `flightrl.rollout` records;
+    nothing. Each step goes into an `EpisodeRecorder` with the fields `flightrl.envs.rollout` records;
     ``render()`` sends the steps not sent yet as a live chunk; at the episode end (terminated or
     truncated), at a reset mid-episode, or at ``close()``, the episode is finished as one
     recording named ``<name>_ep<k>``.
@@ -559,7 +585,7 @@ class _RerunRender:
             self.sink = None
 
     def _meta(self) -> dict:
-        from flightrl.rollout import env_meta
+        from flightrl.envs.rollout import env_meta
 
         return {**env_meta(self.env), "seed": self.seed,
                 "controller": str(self.kwargs.get("controller", ""))}

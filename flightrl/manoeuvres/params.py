@@ -133,3 +133,35 @@ class Manoeuvre(Reference):
         """Full spec string; `make(ref.spec)` rebuilds an equal manoeuvre."""
         args = ",".join(f"{k}={format_value(getattr(self, k))}" for k in self.params())
         return f"{self.name}:{args}" if args else self.name
+
+
+def parse_args(cls: type[Manoeuvre], arg_text: str, spec: str) -> dict[str, str]:
+    """The raw `key=value,...` arguments of `spec` for manoeuvre `cls`, checked against its
+    parameters (unknown or repeated keys raise ValueError naming them)."""
+    valid = cls.params()
+    args: dict[str, str] = {}
+    for item in filter(None, (part.strip() for part in arg_text.split(","))):
+        k, eq, v = item.partition("=")
+        k, v = k.strip().lower(), v.strip()
+        if not eq or not k or not v:
+            raise ValueError(f"{cls.name}: bad argument {item!r} in spec {spec!r}; expected key=value")
+        if k not in valid:
+            raise ValueError(f"{cls.name} has no parameter {k!r}; valid parameters: {param_list(cls)}")
+        if k in args:
+            raise ValueError(f"{cls.name}: parameter {k!r} given twice in spec {spec!r}")
+        args[k] = v
+    return args
+
+
+def from_spec(cls: type[Manoeuvre], spec: str) -> Manoeuvre:
+    """`cls` built from a spec `name:key=value,...` whose name is `cls.name`."""
+    return cls(**parse_args(cls, spec.partition(":")[2], spec))
+
+
+def param_list(cls: type[Manoeuvre]) -> str:
+    """'radius=2 m, speed=2 m/s, ...': the parameters of a manoeuvre with defaults and units."""
+    items = []
+    for key, p in cls.params().items():
+        unit = f" {p.unit}" if p.unit else ""
+        items.append(f"{key}={format_value(p.default)}{unit}")
+    return ", ".join(items) if items else "(none)"

@@ -19,7 +19,9 @@ import numpy as np
 
 from flightrl.manoeuvres.base import Reference, RefSample, wrap_angle
 from flightrl.manoeuvres.flatness import flat_attitude
-from flightrl.manoeuvres.params import Manoeuvre, param
+from flightrl.manoeuvres.params import Manoeuvre, from_spec, param
+from flightrl.manoeuvres.paths import BarrelRoll, Circle, FigureEight, Helix, PowerLoop
+from flightrl.manoeuvres.setpoints import Hover, Step
 from flightrl.manoeuvres.profiles import blend_there_and_back
 
 N_SINES = 3  # sines per axis
@@ -124,11 +126,9 @@ class RandomReferences(Manoeuvre, ReferenceDistribution):
     def draw(self, rng: np.random.Generator) -> Reference:
         """One concrete reference (its `spec` rebuilds it); an episode of `duration` s ends
         the longer ones (circles, helices) part-way."""
-        from flightrl.manoeuvres.registry import make
-
         T = self.duration
         if rng.uniform() < self.curves:
-            return make(f"random-curve:seed={rng.integers(2**31)},duration={T:g},"
+            return from_spec(RandomCurve, f"random-curve:seed={rng.integers(2**31)},duration={T:g},"
                         f"speed={_u(rng, 0.5, self.speed):.3f},accel={_u(rng, 2.0, self.accel):.3f},"
                         f"extent={_u(rng, 0.5, 4.0):.3f},yaw_rate={_u(rng, 0.0, 1.0):.3f},"
                         f"ramp={min(2.0, T / 4):g}")
@@ -138,7 +138,7 @@ class RandomReferences(Manoeuvre, ReferenceDistribution):
                     f"hold={_u(rng, 0.5, 2.0):.3f}")
             if kind == "barrel-roll":
                 spec += f",drift={_u(rng, -0.8, 0.8):.3f}"
-            return make(spec)
+            return from_spec(PowerLoop if kind == "power-loop" else BarrelRoll, spec)
         pick = rng.choice(["hover", "step", "circle", "figure-eight", "helix"],
                           p=[0.1, 0.3, 0.25, 0.2, 0.15])
         yaw = rng.choice(["fixed", "tangent", "centre", "outward"], p=[0.55, 0.15, 0.15, 0.15])
@@ -160,5 +160,8 @@ class RandomReferences(Manoeuvre, ReferenceDistribution):
         else:
             spec = (f"helix:radius={_u(rng, 1.0, 3.0):.3f},period={_u(rng, 6, 12):.3f},"
                     f"climb={_u(rng, 0.0, 0.7):.3f},turns=5,yaw={yaw}")
-        return make(spec)
+        return from_spec(_LIBRARY[pick], spec)
 
+
+
+_LIBRARY = {"hover": Hover, "step": Step, "circle": Circle, "figure-eight": FigureEight, "helix": Helix}

@@ -13,7 +13,7 @@ from flightrl.manoeuvres.attitude import Flip, InvertedHover, Pirouette, Roll
 from flightrl.manoeuvres.base import Reference
 from flightrl.manoeuvres.csvref import load_csv
 from flightrl.manoeuvres.hq import Vertical
-from flightrl.manoeuvres.params import Manoeuvre, format_value
+from flightrl.manoeuvres.params import Manoeuvre, format_value, param_list, parse_args
 from flightrl.manoeuvres.paths import (
     BarrelRoll,
     Circle,
@@ -51,15 +51,6 @@ MANOEUVRES: dict[str, type[Manoeuvre]] = {
 }
 
 
-def param_list(cls: type[Manoeuvre]) -> str:
-    """'radius=2 m, speed=2 m/s, ...': the parameters of a manoeuvre with defaults and units."""
-    items = []
-    for key, p in cls.params().items():
-        unit = f" {p.unit}" if p.unit else ""
-        items.append(f"{key}={format_value(p.default)}{unit}")
-    return ", ".join(items) if items else "(none)"
-
-
 def parse_spec(spec: str) -> tuple[type[Manoeuvre], dict[str, str]]:
     """Split `name:key=value,...` into the manoeuvre class and raw string arguments."""
     text = spec.strip()
@@ -73,23 +64,7 @@ def parse_spec(spec: str) -> tuple[type[Manoeuvre], dict[str, str]]:
             f"{', '.join(MANOEUVRES)} (or a path ending in .csv)"
         )
     cls = MANOEUVRES[key]
-    valid = cls.params()
-    args: dict[str, str] = {}
-    for item in filter(None, (part.strip() for part in arg_text.split(","))):
-        k, eq, v = item.partition("=")
-        k, v = k.strip().lower(), v.strip()
-        if not eq or not k or not v:
-            raise ValueError(
-                f"{cls.name}: bad argument {item!r} in spec {spec!r}; expected key=value"
-            )
-        if k not in valid:
-            raise ValueError(
-                f"{cls.name} has no parameter {k!r}; valid parameters: {param_list(cls)}"
-            )
-        if k in args:
-            raise ValueError(f"{cls.name}: parameter {k!r} given twice in spec {spec!r}")
-        args[k] = v
-    return cls, args
+    return cls, parse_args(cls, arg_text, spec)
 
 
 def make(spec: str | os.PathLike | Reference) -> Reference:

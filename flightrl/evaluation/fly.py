@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from flightrl import flightlog
-from flightrl.control.pid import make_controller
+from flightrl.control.registry import make_controller
 from flightrl.envs.flight_env import FlightEnv
-from flightrl.metrics import episode_metrics
-from flightrl.rollout import rollout, track
+from flightrl.evaluation.metrics import episode_metrics
+from flightrl.envs.rollout import rollout, track
 
 
 def fly(aircraft: str = "quadrotor", manoeuvre: str = "hover", controller: str = "pid",
@@ -49,7 +49,7 @@ def fly(aircraft: str = "quadrotor", manoeuvre: str = "hover", controller: str =
             print(f"  success            {bool(m['success'])}")
             print(f"flight log: {path}")
         if sink is not None:
-            from flightrl.replay import serve_until_interrupt
+            from flightrl.logs.replay import serve_until_interrupt
 
             serve_until_interrupt(sink, wait=wait)  # serve mode: until Ctrl-C
     finally:

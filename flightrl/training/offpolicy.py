@@ -16,7 +16,7 @@ The run directory `logs/<run>/` holds:
     policy_last.pt    the latest policy
     eval/             evaluation flight logs and recordings
 
-Collection (`flightrl.collector`) runs in one worker process by default: it explores with a
+Collection (`flightrl.training.collector`) runs in one worker process by default: it explores with a
 shared copy of the actor, steps the `envs` environments (same-step autoreset, so the real final
 observation of every episode goes into the buffer) and writes the shared replay buffer while the
 learner updates in the main process: collection and learning overlap, one core each.
@@ -40,8 +40,8 @@ import torch
 
 from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
-from flightrl.collector import Collector
-from flightrl.config import load_toml, merge, to_toml
+from flightrl.training.collector import Collector
+from flightrl.training.config import load_toml, merge, to_toml
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 
 
@@ -145,7 +145,7 @@ def policy_env_settings(env: EnvConfig) -> dict:
     """The env settings a policy's inputs and outputs depend on; stored in policy files so
     `flightrl eval --policy` builds the same interface."""
     keys = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "lookahead_att", "action_scale",
-            "max_pos_error")
+            "max_pos_error", "pos_integral")
     return {k: getattr(env, k) for k in keys}
 
 
@@ -295,8 +295,8 @@ class Trainer:
             raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) must be <= the replay buffer "
                              f"capacity ({capacity}, train.buffer_size or train.steps)")
         buffer = agent.make_buffer(capacity, n_envs=t.envs)
-        if t.prefill and not self.resume:  # --- prefill (flightrl.replay) ---
-            from flightrl.replay import prefill_buffer
+        if t.prefill and not self.resume:  # --- prefill (flightrl.logs.replay) ---
+            from flightrl.logs.replay import prefill_buffer
 
             n_prefill = prefill_buffer(buffer, t.prefill, cfg.env)
             print(f"prefill: {n_prefill:,} transitions from {t.prefill}", file=sys.stderr)
@@ -415,7 +415,7 @@ class Trainer:
     def _evaluate(self, step: int, actor: torch.nn.Module) -> dict:
         """Deterministic episodes of `actor` with fixed seeds, by the `flightrl eval` protocol
         (2 s hover lead-in left out of the metrics), from the training env's full offsets."""
-        from flightrl.evaluate import evaluate
+        from flightrl.evaluation.evaluate import evaluate
 
         t, e = self.cfg.train, self.cfg.env
 
@@ -440,7 +440,7 @@ class Trainer:
     def _record_eval_episode(self, step: int) -> None:
         """Fly the first eval episode again and send it to Rerun with the critic's view of it:
         Q(s, a) and the one-step TD error r + gamma (1 - terminated) Q(s', pi(s')) - Q(s, a)."""
-        from flightrl.rollout import rollout
+        from flightrl.envs.rollout import rollout
 
         t, e = self.cfg.train, self.cfg.env
         env = FlightEnv(config=dataclasses.replace(e, manoeuvre=t.eval_manoeuvre or e.manoeuvre,
@@ -544,8 +544,8 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
           overrides: dict | None = None, rerun: str = "off", rerun_url: str | None = None,
           progress: bool = True) -> dict:
     """Train from a config (or resume a run directory). Returns a summary dict."""
-    if _discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn: flightrl.train_discrete
-        from flightrl.train_discrete import train as train_discrete
+    if _discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn: flightrl.training.discrete
+        from flightrl.training.discrete import train as train_discrete
 
         return train_discrete(config, run, resume, overrides, progress)
     if resume:
@@ -598,7 +598,7 @@ def register_cli(sub) -> None:
     p.add_argument("--wind", metavar="SPEC", help="wind spec (env.wind)")
     p.add_argument("--algo", choices=sorted(PRESETS) + list(DISCRETE_ALGOS),
                    help="ddpg or td3 preset, or a discrete-control algo: q-table, model-vi, dqn "
-                        "(train.algo; see flightrl/train_discrete.py)")
+                        "(train.algo; see flightrl/training/discrete.py)")
     p.add_argument("--env", metavar="ID", help="with q-table | model-vi | dqn: the env id, "
                    "flightrl/QuadAltitudeDiscrete-v0 (default) or flightrl/QuadWaypointsDiscrete-v0")
     p.add_argument("--steps", type=int, help="env steps to train (train.steps)")
@@ -620,7 +620,7 @@ def _cmd_train(args) -> int:
                              ("wind", args.wind)) if v is not None}
     train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                  ("envs", args.envs)) if v is not None}
-    if args.prefill:  # --prefill (flightrl.replay)
+    if args.prefill:  # --prefill (flightrl.logs.replay)
         train_o["prefill"] = args.prefill
     if _discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
         for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),

@@ -9,7 +9,7 @@ on 2 cores one core learns and the other collects: the explore, pickling and buf
 cost the learner ~20 % of its loop when they ran there (bench/results/train_speed_notes.md) are
 off its core. With ``env_workers = 0``, or with prioritised replay (its trees are not shared),
 the same step runs in this process around the updates: explore before them, the env step and
-the buffer write after (the envs may still step in `flightrl.vector` workers).
+the buffer write after (the envs may still step in `flightrl.training.vector` workers).
 
 Both ways give the same run bit for bit (tests/test_collector.py): exploration draws from the
 agent's own generators (a checkpoint fetches the worker's back with :meth:`Collector.sync_agent`),
@@ -30,7 +30,7 @@ import torch
 
 from flightrl.agents.ddpg import DDPG
 from flightrl.agents.replay import ReplayBuffer
-from flightrl.vector import Worker, WorkerVectorEnv, serve
+from flightrl.training.vector import Worker, WorkerVectorEnv, serve
 
 INFO_KEYS = ("final_obs", "reward_terms")  # the step infos collection reads
 
@@ -117,7 +117,7 @@ class Collector:
     """Collects for ``agent`` into ``buffer`` from ``len(env_fns)`` envs (see the module doc).
 
     ``env_workers``: 0 = all in this process; 1 = one collector process with the envs in it;
-    N > 1 = one collector process whose envs step in N `flightrl.vector` processes. Prioritised
+    N > 1 = one collector process whose envs step in N `flightrl.training.vector` processes. Prioritised
     replay, and platforms without ``fork``, collect in this process (the envs still in
     ``env_workers`` processes). Moving the buffer to shared memory briefly holds it twice.
     """

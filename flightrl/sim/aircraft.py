@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightrl import frames
-from flightrl.sim import InitialState, Simulator, State, silenced
+from flightrl.sim.jsbsim import InitialState, Simulator, State, silenced
 
 
 @dataclass(frozen=True)

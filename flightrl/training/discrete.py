@@ -42,7 +42,7 @@ from flightrl import atomic
 from flightrl.agents.dqn import DQN, DQNConfig, load_dqn_policy
 from flightrl.agents.model_vi import CountModel
 from flightrl.agents.qtable import QTable, QTableConfig
-from flightrl.config import from_dict, load_toml, to_toml
+from flightrl.training.config import from_dict, load_toml, to_toml
 from flightrl.envs import DISCRETE_ENV_IDS
 from flightrl.envs.discrete import AltitudeConfig, WaypointsConfig
 
@@ -248,7 +248,7 @@ class DiscreteTrainer:
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
 
     def run(self) -> dict:
-        from flightrl.train import MetricsLog, _progress
+        from flightrl.training.offpolicy import MetricsLog, _progress
 
         cfg, t = self.cfg, self.cfg.train
         torch.set_num_threads(t.torch_threads)

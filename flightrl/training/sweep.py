@@ -82,8 +82,8 @@ from typing import Any
 import numpy as np
 
 from flightrl import atomic
-from flightrl.config import load_toml, merge
-from flightrl.train import (
+from flightrl.training.config import load_toml, merge
+from flightrl.training.offpolicy import (
     TrainConfig,
     Trainer,
     _score,
@@ -709,7 +709,7 @@ def run_sweep(config: str | os.PathLike, address: str | None = None,
         raise ValueError(f"--max-concurrent must be >= 1, got {max_concurrent}")
     if cpus is not None and (cpus < 1 or address):
         raise ValueError("--cpus must be >= 1 and applies to a local Ray instance only (not with --address)")
-    from flightrl.parallel import RAY_EXTRA, quiet_ray, ray_installed
+    from flightrl.evaluation.parallel import RAY_EXTRA, quiet_ray, ray_installed
 
     if not ray_installed():
         raise ValueError(f"flightrl sweep runs on Ray Tune: {RAY_EXTRA}")
@@ -743,7 +743,7 @@ def _run_on_tune(sweep: Sweep, todo: list[Trial], n_done: int, address: str | No
     """Run the trials on Tune; returns {trial: first line of its error} for failed ones."""
     import ray
 
-    from flightrl.parallel import ray_cpus, start_ray
+    from flightrl.evaluation.parallel import ray_cpus, start_ray
 
     owned = start_ray(address, num_cpus=cpus or (None if address else os.cpu_count()))
     try:

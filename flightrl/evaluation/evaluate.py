@@ -44,16 +44,16 @@ Manoeuvre record (what `evaluate` returns):
 - ``id``, ``label`` (str), ``spec`` (the canonical manoeuvre spec, or the CSV path), ``wind``
   (canonical wind spec), ``kind`` ("tracking" | "step" | "flip" | "inverted"), ``position_defined`` (bool),
   ``agent`` ({kind, name}; only in what `evaluate` returns, eval.json has it at the top),
-  ``metric_options`` (the opts given to `flightrl.metrics.episode_metrics`, times in s of the
+  ``metric_options`` (the opts given to `flightrl.evaluation.metrics.episode_metrics`, times in s of the
   episode clock, i.e. including the lead-in), ``headline`` (list of metric keys shown in the
   summary), ``seeds`` (list of int), ``wall_s`` (s).
-- ``aggregate``: `flightrl.metrics.aggregate` of the episodes: ``n_episodes``,
+- ``aggregate``: `flightrl.evaluation.metrics.aggregate` of the episodes: ``n_episodes``,
   ``success_count``, ``success_rate``, ``crash_count``, ``crash_rate``, ``reasons`` {reason: n},
   ``metrics`` {key: {``mean``, ``ci95`` (95 % t half-width), ``worst``, ``n``}}.
 - ``episodes``: one object per episode: ``seed``, ``steps``, ``terminated`` (bool), ``reason``
   (str), ``wall_s`` (s), ``flight_log`` / ``rrd`` (paths relative to the output directory, or
   null), ``metrics`` (the flat dict of `episode_metrics`; keys and units in
-  `flightrl.metrics`).
+  `flightrl.evaluation.metrics`).
 - ``error`` (str, suite only): the entry could not be set up (e.g. its reference failed to
   build); it then has no aggregate or episodes and counts as failed.
 
@@ -87,9 +87,9 @@ import flightrl
 from flightrl import flightlog
 from flightrl.envs.flight_env import FlightEnv, InitRanges
 from flightrl.manoeuvres import Flip, InvertedHover, Reference, Step, make
-from flightrl.metrics import aggregate, episode_metrics, format_table
-from flightrl.rollout import Policy, rollout, track
-from flightrl.wind import make_wind
+from flightrl.evaluation.metrics import aggregate, episode_metrics, format_table
+from flightrl.envs.rollout import Policy, rollout, track
+from flightrl.sim.wind import make_wind
 
 SCHEMA = "flightrl.eval/1"
 EVAL_INIT = {"pos": 0.1, "att": 2.0, "vel": 0.05, "rates": 0.05}  # m, deg, m/s, rad/s
@@ -187,7 +187,7 @@ RC_HELI_SUITE: list[SuiteEntry] = [
     SuiteEntry("H4b", "roll:n=1,flip_time=1", "in-place roll, 1 s", options=_HELI_FLIP,
                position_defined=False),
     # Success: upside down (body z within 30 deg of down) for the whole 15 s hold and position
-    # RMSE over the hold <= 0.5 m (kind "inverted", flightrl.metrics).
+    # RMSE over the hold <= 0.5 m (kind "inverted", flightrl.evaluation.metrics).
     SuiteEntry("H5", "inverted-hover:inverted_time=15,roll_time=1.5", "inverted hover 15 s",
                options={"max_tilt_deg": 30.0, "rmse": 0.5}, position_defined=False),
 ]
@@ -363,7 +363,7 @@ def _is_loaded_policy(obj: Any) -> bool:
 
 def make_agent(source: AgentSource, env: FlightEnv) -> tuple[Policy, dict]:
     """(policy, {"kind", "name"}) for one env; see the module docstring for `source`."""
-    from flightrl.control.pid import CONTROLLERS, make_controller
+    from flightrl.control.registry import CONTROLLERS, make_controller
 
     if isinstance(source, os.PathLike):
         return load_actor(source, env), {"kind": "policy", "name": os.fspath(source)}
@@ -588,7 +588,7 @@ def _entry_record(entry: SuiteEntry, ref: Reference, wind_spec: str, kind: str,
 def fly_episodes(agent: AgentSource, entry: SuiteEntry, seeds: Sequence[int], aircraft: str,
                  env_overrides: Mapping[str, Any], lead_in_s: float, init: dict[str, float]):
     """Fly the episodes of one entry with the given seeds and score them, writing nothing:
-    the unit of work of a parallel evaluation (`flightrl.parallel`). Returns
+    the unit of work of a parallel evaluation (`flightrl.evaluation.parallel`). Returns
     (record without episodes, agent info, [(seed, flight log, metrics, wall_s)])."""
     env, policy, info, ref, kind, opts = _entry_setup(agent, entry, aircraft, env_overrides,
                                                       lead_in_s, init)
@@ -676,7 +676,7 @@ def evaluate(policy_or_controller_factory: AgentSource, manoeuvre_spec: str | os
     default `EVAL_INIT`); env_overrides: more `EnvConfig` fields; out_dir: where flight logs
     (and recordings) go, None = write nothing; rerun: None/"off", a RerunSink mode, a dict of
     RerunSink kwargs, or an open RerunSink. `entry`: the id used in file names.
-    workers > 1 spreads the episodes over Ray workers or local processes (`flightrl.parallel`:
+    workers > 1 spreads the episodes over Ray workers or local processes (`flightrl.evaluation.parallel`:
     `address` joins a Ray cluster, `backend` is "auto" | "ray" | "processes"); the metrics are
     identical to the serial run's.
     """
@@ -695,7 +695,7 @@ def evaluate(policy_or_controller_factory: AgentSource, manoeuvre_spec: str | os
     try:
         info: dict = {}
         if workers > 1:
-            from flightrl.parallel import evaluate_entries
+            from flightrl.evaluation.parallel import evaluate_entries
 
             rec = evaluate_entries(policy_or_controller_factory, [e], episodes, seed, aircraft,
                                    dict(env_overrides or {}), lead_in_s, _init_dict(init), out,
@@ -763,7 +763,7 @@ def run_suite(policy_or_controller_factory: AgentSource, suite: str | Sequence[S
                 policy_or_controller_factory, e, episodes, seed, aircraft, dict(env_overrides or {}),
                 lead_in_s, get_init, out, sink, bar, result["agent"])
         if parallel:
-            from flightrl.parallel import evaluate_entries
+            from flightrl.evaluation.parallel import evaluate_entries
 
             result["manoeuvres"].update(evaluate_entries(
                 policy_or_controller_factory, parallel, episodes, seed, aircraft,
@@ -966,7 +966,7 @@ def _command_line(args: argparse.Namespace, episodes: int) -> str:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     if args.policy and Path(args.policy).is_file():  # --- discrete-control policies (issue 9) ---
-        from flightrl.train_discrete import eval_cli, is_discrete_policy
+        from flightrl.training.discrete import eval_cli, is_discrete_policy
 
         if is_discrete_policy(args.policy):  # a q-table / model-vi / dqn controller: its own env
             if args.manoeuvre or args.trajectory or args.suite:
@@ -991,7 +991,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     _check_workers(args.workers, args.address, args.backend)
     if args.workers > 1:
-        from flightrl.parallel import resolve_backend
+        from flightrl.evaluation.parallel import resolve_backend
 
         resolve_backend(args.backend, args.address)  # Ray missing: fail before any work
     par = {"workers": args.workers, "address": args.address, "backend": args.backend}

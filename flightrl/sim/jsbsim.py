@@ -25,8 +25,8 @@ from flightrl import frames
 
 FT = 0.3048  # m per ft
 KTS_PER_FPS = 0.592484
-_PACKAGE_AIRCRAFT = Path(__file__).resolve().parent / "aircraft_models"
-_SOURCE_AIRCRAFT = Path(__file__).resolve().parent.parent / "aircraft"
+_PACKAGE_AIRCRAFT = Path(__file__).resolve().parent.parent / "aircraft_models"
+_SOURCE_AIRCRAFT = Path(__file__).resolve().parent.parent.parent / "aircraft"
 
 
 def aircraft_dir() -> Path:

@@ -17,7 +17,7 @@ class CliError(ValueError):
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from flightrl.fly import fly
+    from flightrl.evaluation.fly import fly
 
     fly(aircraft=args.aircraft, manoeuvre=args.manoeuvre, controller=args.controller,
         wind=args.wind, seed=args.seed, duration=args.duration, rerun=args.rerun,
@@ -33,14 +33,14 @@ def _cmd_manoeuvres(args: argparse.Namespace) -> int:
 
 
 def _cmd_aircraft(args: argparse.Namespace) -> int:
-    from flightrl.aircraft import AIRCRAFT
-    from flightrl.sim import bundled_models
+    from flightrl.sim.aircraft import AIRCRAFT
+    from flightrl.sim.jsbsim import bundled_models
 
     print("Aircraft flightrl can fly (--aircraft):")
     for spec in AIRCRAFT.values():
         print(f"  {spec.name:12s} {spec.description}")
         print(f"  {'':12s} controls: {', '.join(spec.control_names)} ({', '.join(spec.control_props)})")
-    print(f"\nJSBSim models bundled with jsbsim (loadable with flightrl.sim.Simulator): "
+    print(f"\nJSBSim models bundled with jsbsim (loadable with flightrl.sim.jsbsim.Simulator): "
           f"{', '.join(bundled_models())}")
     return 0
 
@@ -95,7 +95,7 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for module in ("flightrl.train", "flightrl.evaluate", "flightrl.replay", "flightrl.sweep"):
+    for module in ("flightrl.training.offpolicy", "flightrl.evaluation.evaluate", "flightrl.logs.replay", "flightrl.training.sweep"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:

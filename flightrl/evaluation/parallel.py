@@ -2,7 +2,7 @@
 
 `flightrl eval ... --workers N [--address ADDR] [--backend auto|ray|processes]` lands here
 (`evaluate_entries`). The unit of work is a chunk of consecutive seeds of one entry
-(`flightrl.evaluate.fly_episodes`): a worker builds the env and the agent once per chunk, flies
+(`flightrl.evaluation.evaluate.fly_episodes`): a worker builds the env and the agent once per chunk, flies
 the episodes and scores them, and sends back the flight logs and metrics. The parent writes every
 file (flight logs, recordings, eval.json), so workers on other machines need no shared disk, and
 it aggregates the episodes in seed order. JSBSim episodes are bit-for-bit deterministic per seed
@@ -17,7 +17,7 @@ Backends:
 - "processes": a local process pool (forkserver, or spawn where fork is unavailable).
 - "auto" (default): "ray" when Ray is installed, else "processes".
 
-`start_ray` and `quiet_ray` are shared with `flightrl.sweep`.
+`start_ray` and `quiet_ray` are shared with `flightrl.training.sweep`.
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def _fly_task(agent, entry, seeds, aircraft, env_overrides, lead_in_s, init):
         torch.set_num_threads(1)
     except ImportError:
         pass
-    from flightrl.evaluate import fly_episodes
+    from flightrl.evaluation.evaluate import fly_episodes
 
     return fly_episodes(agent, entry, seeds, aircraft, env_overrides, lead_in_s, init)
 
@@ -144,7 +144,7 @@ def _process_context():
     methods = multiprocessing.get_all_start_methods()
     if "forkserver" in methods:
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["flightrl.evaluate", "flightrl.parallel"])
+        ctx.set_forkserver_preload(["flightrl.evaluation.evaluate", "flightrl.evaluation.parallel"])
         return ctx
     return multiprocessing.get_context("spawn")
 
@@ -203,7 +203,7 @@ def evaluate_entries(agent, entries: Sequence, episodes: int, seed: int, aircraf
                      out_dir: Path | None, sink: Any, progress: Any, agent_info: dict, *,
                      workers: int, address: str | None = None,
                      backend: str = "auto") -> dict[str, dict]:
-    """The records of `entries` (as `flightrl.evaluate._evaluate_entry` makes them, one by one)
+    """The records of `entries` (as `flightrl.evaluation.evaluate._evaluate_entry` makes them, one by one)
     with their episodes spread over `workers`. Returns {entry id: record} in entry order."""
     from flightrl import evaluate as ev
 

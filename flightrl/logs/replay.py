@@ -43,7 +43,7 @@ import numpy as np
 from flightrl import flightlog
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 from flightrl.flightlog import FlightLog
-from flightrl.sim import InitialState
+from flightrl.sim.jsbsim import InitialState
 
 TOLERANCE = 1e-9  # max abs state difference (m, m/s, quaternion, rad/s) of a faithful re-run
 STATE_FIELDS = ("pos", "vel", "quat", "rates")
@@ -89,7 +89,7 @@ def env_config_from_log(log: FlightLog, source: str = "flight log") -> EnvConfig
     raw = (log.ic or {}).get("env_config")
     if not isinstance(raw, dict):
         raise ValueError(f"{source}: no ic.env_config in the metadata, cannot rebuild its env "
-                         "(logs written by flightrl.rollout have it)")
+                         "(logs written by flightrl.envs.rollout have it)")
     known = {f.name for f in dataclasses.fields(EnvConfig)}
     unknown = sorted(set(raw) - known)
     if unknown:

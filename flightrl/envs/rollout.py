@@ -14,7 +14,7 @@ import numpy as np
 
 from flightrl.envs.flight_env import FlightEnv
 from flightrl.flightlog import EpisodeRecorder, FlightLog
-from flightrl.metrics import Track
+from flightrl.evaluation.metrics import Track
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
