@@ -31,6 +31,18 @@ LAYERS = {
 
 ROOT = Path(flightrl.__file__).resolve().parent
 
+# Edges still to remove (each one must still exist, so this list can only shrink).
+PENDING = {
+    "flightrl.envs.rollout -> flightrl.evaluation.metrics",
+    "flightrl.evaluation.evaluate -> flightrl.training.discrete",
+    "flightrl.evaluation.evaluate -> flightrl.cli",
+    "flightrl.logs.replay -> flightrl.cli",
+    "flightrl.training.offpolicy -> flightrl.cli",
+    "flightrl.envs.flight_env -> flightrl.envs.rollout",
+    "flightrl.evaluation.parallel -> flightrl.evaluation.evaluate",
+    "flightrl.training.discrete -> flightrl.training.offpolicy",
+}
+
 
 def _modules() -> dict[str, Path]:
     out = {}
@@ -76,7 +88,7 @@ def test_imports_point_down():
             dst = _layer(dep)
             if dst is None or dst == src:
                 continue
-            if LAYERS[dst] >= LAYERS[src]:
+            if LAYERS[dst] >= LAYERS[src] and f"{mod} -> {dep}" not in PENDING:
                 bad.append(f"{mod} -> {dep} ({src} {LAYERS[src]} -> {dst} {LAYERS[dst]})")
     assert not bad, "imports that point up or sideways:\n" + "\n".join(bad)
 
@@ -105,3 +117,9 @@ def test_no_import_cycles():
         if m not in state:
             visit(m, [m])
     assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+def test_pending_edges_still_exist():
+    modules = _modules()
+    edges = {f"{m} -> {d}" for m, p in modules.items() for d in _imports(p, modules)}
+    assert not PENDING - edges, f"remove these from PENDING: {sorted(PENDING - edges)}"

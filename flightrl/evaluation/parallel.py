@@ -205,7 +205,7 @@ def evaluate_entries(agent, entries: Sequence, episodes: int, seed: int, aircraf
                      backend: str = "auto") -> dict[str, dict]:
     """The records of `entries` (as `flightrl.evaluation.evaluate._evaluate_entry` makes them, one by one)
     with their episodes spread over `workers`. Returns {entry id: record} in entry order."""
-    from flightrl import evaluate as ev
+    from flightrl.evaluation import evaluate as ev
 
     backend = resolve_backend(backend, address)
     if backend == "processes":
