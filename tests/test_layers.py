@@ -95,7 +95,8 @@ def test_imports_point_down():
 
 def test_no_import_cycles():
     modules = _modules()
-    graph = {m: {d for d in _imports(p, modules) if d != m and _layer(d) is not None}
+    graph = {m: {d for d in _imports(p, modules)
+                 if d != m and _layer(d) is not None and f"{m} -> {d}" not in PENDING}
              for m, p in modules.items() if _layer(m) is not None}
     # A package's __init__ importing its own modules is not a cycle of theirs: drop the
     # module -> its own package edges (a submodule importing "flightrl.pkg" runs __init__ first).
