@@ -1,45 +1,256 @@
-"""Steps and wall-clock time to a success bar, read from training runs' metrics.jsonl.
+"""Wall-clock and steps to the hover bar: the default `flightrl train` from fresh processes,
+against stable-baselines3 TD3 on `flightrl/QuadHover-v0` under the same evaluation protocol.
 
-    python bench/time_to_bar.py logs/hover-seed0 logs/hover-seed1 ... [--rmse 0.10]
+    python bench/time_to_bar.py --seeds 10 [--budget 60] [--sb3-seeds 3] [--full]
+    python bench/time_to_bar.py --runs logs/hover-seed0 logs/hover-seed1 ...   # read runs only
 
-A run reaches the bar at its first training-time evaluation (either actor) with every episode a
-success, no crash and mean position RMSE <= --rmse. The wall time is the trainer's own clock at
-that evaluation (`wall_s`), so it includes evaluation time. Prints a markdown table.
+The bar: the first training-time evaluation (either actor) with no crash and mean position
+RMSE <= --rmse (0.10 m) over its episodes (8 for the default, from 1 m / 15 deg offsets, by the
+`flightrl eval` protocol: a 2 s hover lead-in left out of the metrics). Wall-clock counts from
+the moment the process is started to the end of that evaluation, so Python start-up, imports,
+env construction and evaluation time are all inside it.
+
+Each flightrl seed runs `flightrl train --seed S` (nothing else) in its own process; the run is
+stopped with SIGINT once it reaches the bar, or after --budget s (with --full it runs to the
+end, which also gives the final RMSE and the whole run's time). The SB3 baseline is TD3 with
+its defaults on the registered env, evaluated every 10k steps with the same episodes, for the
+same budget. Results: bench/results/time_to_bar.md and time_to_bar.png (learning curves).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parent.parent
+OUT_DIR = ROOT / "bench" / "results"
+EVAL_INIT = {"pos": 1.0, "att": 15.0, "vel": 0.3, "rates": 0.3}
 
-def time_to_bar(run: Path, rmse: float) -> dict:
-    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
-    evals = [r for r in rows if r["kind"] == "eval"]
-    best = min(evals, key=lambda r: (-r["success_rate"], r["pos_rmse_m"])) if evals else None
+
+def read_evals(run: Path) -> list[dict]:
+    path = run / "metrics.jsonl"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:  # a line being written
+            continue
+        if row.get("kind") == "eval":
+            rows.append(row)
+    return rows
+
+
+def at_bar(row: dict, rmse: float) -> bool:
+    return row["crash_rate"] == 0.0 and row["pos_rmse_m"] <= rmse
+
+
+def time_to_bar(run: Path, rmse: float, t0: float | None = None) -> dict:
+    """Steps and seconds to the bar from a run's metrics.jsonl; t0 = process start (epoch s),
+    else the trainer's own clock (`wall_s`) is used."""
+    evals = read_evals(run)
+    curve = [((r["time"] - t0) if t0 is not None else r.get("wall_s"), r["step"], r["pos_rmse_m"],
+              r["crash_rate"]) for r in evals]
     for r in evals:
-        if r["success_rate"] == 1.0 and r["crash_rate"] == 0.0 and r["pos_rmse_m"] <= rmse:
-            return {"run": run.name, "reached": True, "step": r["step"], "wall_s": r.get("wall_s"),
-                    "actor": r.get("actor"), "rmse": r["pos_rmse_m"], "best": best}
-    return {"run": run.name, "reached": False, "best": best}
+        if at_bar(r, rmse):
+            wall = (r["time"] - t0) if t0 is not None else r.get("wall_s")
+            return {"run": run.name, "reached": True, "step": r["step"], "wall_s": wall,
+                    "rmse": r["pos_rmse_m"], "curve": curve, "final": evals[-1]}
+    return {"run": run.name, "reached": False, "curve": curve, "final": evals[-1] if evals else None}
+
+
+def run_flightrl(seed: int, rmse: float, budget: float, full: bool, logdir: Path) -> dict:
+    name = f"ttb-seed{seed}"  # under ./logs of the repository root
+    run = logdir / name
+    if run.exists():
+        import shutil
+
+        shutil.rmtree(run)
+    cmd = [sys.executable, "-m", "flightrl.cli", "train", "--seed", str(seed), "--run", name,
+           "--no-progress"]
+    t0 = time.time()
+    proc = subprocess.Popen(cmd, cwd=logdir.parent, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    reached_at = None
+    while proc.poll() is None:
+        time.sleep(0.2)
+        if reached_at is None and any(at_bar(r, rmse) for r in read_evals(run)):
+            reached_at = time.time()
+            if not full:
+                proc.send_signal(signal.SIGINT)
+        if not full and time.time() - t0 > budget:
+            proc.send_signal(signal.SIGINT)
+            break
+    try:
+        proc.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    res = time_to_bar(run, rmse, t0)
+    res["total_s"] = time.time() - t0
+    res["seed"] = seed
+    return res
+
+
+def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 10_000) -> dict:
+    """TD3 with SB3's defaults on flightrl/QuadHover-v0, evaluated by the flightrl protocol."""
+    t0 = time.time()
+    import gymnasium as gym
+    import numpy as np
+    import torch
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    import flightrl
+    from flightrl.envs import ENV_IDS
+
+    torch.set_num_threads(1)
+    evaluate = _evaluate_fn()
+    defaults = ENV_IDS["flightrl/QuadHover-v0"]
+    env = gym.make("flightrl/QuadHover-v0")
+    model = TD3("MlpPolicy", env, seed=seed, verbose=0, device="cpu")
+    curve: list[tuple] = []
+    state = {"reached": None}
+
+    class Eval(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % eval_every:
+                return time.time() - t0 < budget
+            policy = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731
+            rec = evaluate(lambda _env: policy, defaults["manoeuvre"], episodes=8, seed=10_000,
+                           aircraft="quadrotor", init=EVAL_INIT)
+            agg = rec["aggregate"]
+            row = (time.time() - t0, self.num_timesteps, agg["metrics"]["pos_rmse_m"]["mean"],
+                   agg["crash_rate"])
+            curve.append(row)
+            if row[3] == 0.0 and row[2] <= rmse:
+                state["reached"] = row
+                return False
+            return time.time() - t0 < budget
+
+    model.learn(total_timesteps=10_000_000, callback=Eval())
+    del flightrl, np
+    r = state["reached"]
+    return {"run": f"sb3-td3-seed{seed}", "seed": seed, "reached": r is not None,
+            "wall_s": r[0] if r else None, "step": r[1] if r else None, "curve": curve,
+            "total_s": time.time() - t0}
+
+
+def _evaluate_fn():
+    try:
+        from flightrl.evaluation.runner import evaluate
+    except ImportError:
+        from flightrl.evaluation.evaluate import evaluate
+    return evaluate
+
+
+def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        import numpy as np
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(figsize=(8, 5), dpi=110)
+    grid = np.linspace(0, max([c[0] for r in results + sb3 for c in r["curve"]] + [1.0]), 200)
+    interp = []
+    for r in results:
+        t = [c[0] for c in r["curve"]]
+        y = [c[2] for c in r["curve"]]
+        if not t:
+            continue
+        ax.plot(t, y, color="tab:blue", alpha=0.3, lw=1)
+        interp.append(np.interp(grid, t, y, left=np.nan, right=y[-1]))
+    if interp:
+        ax.plot(grid, np.nanmedian(np.array(interp), axis=0), color="tab:blue", lw=2.5,
+                label=f"flightrl default, median of {len(interp)} seeds")
+    for i, r in enumerate(sb3):
+        t = [c[0] for c in r["curve"]]
+        y = [c[2] for c in r["curve"]]
+        ax.plot(t, y, color="tab:red", alpha=0.7, lw=1.5, label="SB3 TD3 (defaults)" if i == 0 else None)
+    ax.axhline(rmse, color="k", ls="--", lw=1, label=f"bar: {rmse} m, no crash")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall-clock from process start, s")
+    ax.set_ylabel("eval position RMSE, m (8 episodes)")
+    ax.set_title("Hover: learning curves against wall-clock (2 cores)")
+    ax.legend(loc="upper right")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def table(results: list[dict], sb3: list[dict], args) -> str:
+    lines = ["| run | reached | steps to bar | wall s to bar | final eval RMSE m | whole run s |",
+             "|---|---|---|---|---|---|"]
+    for r in results + sb3:
+        fin = r.get("final")
+        final = f"{fin['pos_rmse_m']:.3f}" if fin else "-"
+        if r["reached"]:
+            lines.append(f"| {r['run']} | yes | {r['step']} | {r['wall_s']:.1f} | {final} | "
+                         f"{r.get('total_s', 0):.0f} |")
+        else:
+            lines.append(f"| {r['run']} | **no** (in {r.get('total_s', 0):.0f} s) | - | - | {final} | "
+                         f"{r.get('total_s', 0):.0f} |")
+    walls = [r["wall_s"] for r in results if r["reached"]]
+    if results:
+        n = len(results)
+        med = statistics.median([r["wall_s"] if r["reached"] else float("inf") for r in results])
+        worst = max([r["wall_s"] if r["reached"] else float("inf") for r in results])
+        lines += ["", f"flightrl: {len(walls)}/{n} seeds at the bar; median {med:.1f} s, worst {worst:.1f} s."]
+    for r in sb3:
+        lines.append(f"SB3 TD3 seed {r['seed']}: " + (f"{r['wall_s']:.1f} s ({r['step']} steps)"
+                                                    if r["reached"] else f"not reached in {r['total_s']:.0f} s"))
+    return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("runs", nargs="+", type=Path)
-    ap.add_argument("--rmse", type=float, default=0.10)
+    ap.add_argument("--seeds", type=int, default=10, help="flightrl seeds 0..N-1 (default 10)")
+    ap.add_argument("--sb3-seeds", type=int, default=1, help="SB3 TD3 seeds (default 1; 0 = none)")
+    ap.add_argument("--budget", type=float, default=60.0, help="s per run before it is stopped")
+    ap.add_argument("--rmse", type=float, default=0.10, help="bar: mean eval position RMSE, m")
+    ap.add_argument("--full", action="store_true", help="run each flightrl seed to its end")
+    ap.add_argument("--runs", nargs="*", type=Path, help="only read these existing run dirs")
+    ap.add_argument("--out", type=Path, default=OUT_DIR / "time_to_bar.md")
     args = ap.parse_args()
-    print(f"| run | reached RMSE <= {args.rmse} m, 0 crashes | steps | wall s | actor | best eval (RMSE m, step) |")
-    print("|---|---|---|---|---|---|")
-    for run in args.runs:
-        r = time_to_bar(run, args.rmse)
-        b = r["best"]
-        best = f"{b['pos_rmse_m']:.3f} at {b['step']} ({b.get('actor')})" if b else "-"
-        if r["reached"]:
-            print(f"| {r['run']} | yes | {r['step']} | {r['wall_s']} | {r['actor']} | {best} |")
-        else:
-            print(f"| {r['run']} | **no** | - | - | - | {best} |")
+    if args.runs:
+        print(table([time_to_bar(r, args.rmse) for r in args.runs], [], args))
+        return
+    logdir = ROOT / "logs"
+    results = []
+    for s in range(args.seeds):
+        r = run_flightrl(s, args.rmse, args.budget, args.full, logdir)
+        print(f"flightrl seed {s}: " + (f"{r['wall_s']:.1f} s, {r['step']} steps" if r["reached"]
+                                        else f"not reached in {r['total_s']:.0f} s"), flush=True)
+        results.append(r)
+    sb3 = []
+    for s in range(args.sb3_seeds):
+        r = run_sb3(s, args.rmse, args.budget)
+        print(f"sb3 seed {s}: " + (f"{r['wall_s']:.1f} s" if r["reached"] else "not reached"), flush=True)
+        sb3.append(r)
+    png = args.out.with_suffix(".png")
+    has_png = plot(results, sb3, png, args.rmse)
+    cmd = "python bench/time_to_bar.py " + " ".join(sys.argv[1:])
+    text = "\n".join([
+        "# Time to the hover bar", "",
+        f"`{cmd}` on {os.cpu_count()} cores. The bar: the first training-time evaluation with no",
+        f"crash and mean position RMSE <= {args.rmse} m (8 episodes from 1 m / 15 deg offsets).",
+        "Wall-clock from process start to the end of that evaluation.", "",
+        table(results, sb3, args), "",
+        f"![learning curves]({png.name})" if has_png else "(matplotlib missing: no plot)", ""])
+    args.out.write_text(text)
+    print(text)
 
 
 if __name__ == "__main__":

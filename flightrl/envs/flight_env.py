@@ -27,8 +27,8 @@ whole range stays reachable (at action_scale 1) even when hover is not mid-range
 objects) raises `ValueError`; a list, tuple or any bool/int/float array is converted to float64.
 
 Reward per step: `alive - min(tracking, cost_cap) - effort` with the quadratic costs in
-`info["reward_terms"]`: tracking = w_pos |e_p|^2 + w_vel |e_v|^2 + w_att (1 - <q, q_ref>^2) +
-w_rate |e_w|^2 and effort = w_action |a|^2 + w_smooth |a - a_prev|^2.
+`info["reward_terms"]`: tracking = w_pos |e_p|^2 + w_pos_abs |e_p| + w_vel |e_v|^2 +
+w_att (1 - <q, q_ref>^2) + w_rate |e_w|^2 and effort = w_action |a|^2 + w_smooth |a - a_prev|^2.
 A crash subtracts `crash_penalty` once. Observation elements are clipped to +-100 (m, m/s,
 rad/s), so a blow-up never feeds huge numbers to a network; a NaN state gives an all-zero one.
 
@@ -63,6 +63,9 @@ class RewardWeights:
 
     alive: float = 1.0
     pos: float = 1.0
+    # Weight of the position error's norm |e_p| (m, not squared): a cost whose slope does not
+    # vanish near zero, so that centimetres still matter to the critic. 0 = off.
+    pos_abs: float = 0.0
     vel: float = 0.05
     att: float = 0.5
     rate: float = 0.01
@@ -354,6 +357,8 @@ class FlightEnv(gym.Env):
         w = self.config.reward
         tracking = (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
                     + w.rate * terms["rate"])
+        if w.pos_abs:
+            tracking += w.pos_abs * math.sqrt(terms["pos"])
         effort = w.action * terms["action"] + w.smooth * terms["smooth"]
         reward = w.alive - min(tracking, w.cost_cap) - effort
         reason = st.fault
