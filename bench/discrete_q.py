@@ -1,4 +1,4 @@
-"""Discrete-control Q-learning on the flight tasks (issue 9): q-table, model-vi and dqn on both
+"""Discrete-control Q-learning on the flight tasks: q-table, model-vi and dqn on both
 discrete envs, and DDPG on the continuous-collective altitude task for comparison.
 
     python bench/discrete_q.py                      # everything (~15-20 min on 2 shared cores)
@@ -158,7 +158,7 @@ def _f(v, d=3):
 
 
 def report(doc: dict) -> str:
-    out = ["# Discrete-control Q-learning on the flight tasks (issue 9)", "",
+    out = ["# Discrete-control Q-learning on the flight tasks", "",
            f"Command: `{doc['command']}` ({doc['date']}, {doc['machine']}; "
            f"total {doc['wall_s'] / 60:.1f} min wall on a shared 2-core machine, one run at a time). "
            "Everything below is one seed per configuration (seed 0), so read it as one sample, "

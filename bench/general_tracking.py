@@ -1,4 +1,4 @@
-"""A general tracking policy against the PID on CSV references it never saw (issue 4, bar 5).
+"""A general tracking policy against the PID on CSV references it never saw.
 
 Every position-defined entry of the standard suite (Q0-Q7: hover in wind, steps, circles,
 figure-eights, helix, power loops, barrel roll, Matty flip) is written to a CSV file with
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
                                   out_dir=work / name, progress=True, command=command)
         print(f"{name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     lines = [
-        "# General tracking policy on CSV references it never saw (issue 4, bar 5)", "",
+        "# General tracking policy on CSV references it never saw", "",
         f"- command: `{command}`",
         f"- policy: `{args.policy}`; {args.episodes} episodes per entry from seed {args.seed}, "
         f"the suite's default offsets and winds; references flown from `{work}/csv/*.csv`",
