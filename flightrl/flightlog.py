@@ -49,18 +49,22 @@ e.g. ``kind``, ``arm_length_m``, ``rotor_radius_m``; see ``flightrl.viz.rerun``)
 ``{"t": s, "kind": "gust" | "phase" | ..., "message": str}``), ``extra`` (object, free form).
 
 Readers accept any file whose ``schema_version`` is <= theirs and reject newer ones.
+
+Loading checks every member's ``.npy`` header (dtype and shape) before it reads any data, so a
+crafted file cannot make it allocate more than a real log of that size would: at most
+``MAX_STEPS`` steps, ``MAX_META_BYTES`` of metadata and ``MAX_BYTES`` in all, and no more than
+``MAX_EXPANSION`` times the file's size (plus ``EXPANSION_SLACK``) once decompressed.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import importlib.metadata
 import json
 import os
 import sys
-import tempfile
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,8 +73,16 @@ from typing import Any
 import numpy as np
 
 import flightrl
+from flightrl import atomic
 
 SCHEMA_VERSION = 1
+
+# Bounds checked on the headers of a file before anything is read (see the module docstring).
+MAX_STEPS = 1_000_000  # the env's longest episode (flightrl.envs.flight_env.MAX_EPISODE_STEPS)
+MAX_META_BYTES = 16 << 20
+MAX_BYTES = 2 << 30  # all arrays, decompressed
+MAX_EXPANSION = 50  # real logs decompress to ~3 times their size
+EXPANSION_SLACK = 64 << 20
 
 REQUIRED_ARRAYS = (
     "t", "pos", "vel", "quat", "rates", "action", "reward",
@@ -214,7 +226,7 @@ META_FIELDS: tuple[str, ...] = tuple(
 
 
 def save(log: FlightLog, path: str | os.PathLike, *, compress: bool = True) -> Path:
-    """Validate and write `log` to `path` atomically (temp file + os.replace); return the path."""
+    """Validate and write `log` to `path` atomically (`flightrl.atomic`); return the path."""
     path = Path(path)
     try:
         log.validate()
@@ -223,46 +235,140 @@ def save(log: FlightLog, path: str | os.PathLike, *, compress: bool = True) -> P
     arrays = {k: np.asarray(v) for k, v in log.arrays().items()}
     arrays[META_KEY] = np.array(json.dumps(log.meta(), default=_json_default, sort_keys=True))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            (np.savez_compressed if compress else np.savez)(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    atomic.savez(path, arrays, compress=compress)
     return path
 
 
 def load(path: str | os.PathLike) -> FlightLog:
-    """Read a flight log; ValueError naming the file if it is not a valid, supported one."""
+    """Read a flight log; ValueError naming the file if it is not a valid, supported one.
+
+    The headers are checked first (see the module docstring): nothing is decompressed for a
+    member whose dtype, shape or size is wrong."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such flight log")
-    raw = _read_npz(path)
-    if META_KEY not in raw:
-        raise ValueError(f"{path}: not a flightrl flight log (no {META_KEY!r} entry)")
+    with _open_archive(path) as zf:
+        headers = _read_headers(path, zf)
+        if META_KEY not in headers:
+            raise ValueError(f"{path}: not a flightrl flight log (no {META_KEY!r} entry)")
+        meta = _read_meta(path, zf, headers[META_KEY])
+        version = meta.get("schema_version")
+        if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+            raise ValueError(f"{path}: not a flightrl flight log (schema_version {version!r})")
+        if version > SCHEMA_VERSION:
+            raise ValueError(
+                f"{path}: schema version {version} is newer than this flightrl supports "
+                f"({SCHEMA_VERSION})"
+            )
+        known = {k: h for k, h in headers.items() if k in _KNOWN or k.startswith(_PREFIXES)}
+        for key in REQUIRED_ARRAYS:
+            if key not in known:
+                raise ValueError(f"{path}: missing array {key!r}")
+        _check_sizes(path, known)
+        kwargs: dict[str, Any] = {k: meta[k] for k in META_FIELDS if k in meta}
+        # Placeholders of the declared dtypes and shapes (no memory): the log is validated
+        # before a single array is read.
+        _validated(path, kwargs, {k: np.broadcast_to(np.zeros((), h.dtype), h.shape)
+                                  for k, h in known.items()})
+        raw = {k: _read_member(path, zf, h) for k, h in known.items()}
+    return _validated(path, kwargs, raw)
+
+
+@dataclass(frozen=True)
+class _Header:
+    member: zipfile.ZipInfo
+    version: tuple[int, int]
+    shape: tuple[int, ...]
+    fortran: bool
+    dtype: np.dtype
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape, dtype=object)) * self.dtype.itemsize
+
+
+_KNOWN = set(REQUIRED_ARRAYS) | set(OPTIONAL_ARRAYS)
+_PREFIXES = (TERM_PREFIX, EXTRA_PREFIX)
+_HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0,
+                   (2, 0): np.lib.format.read_array_header_2_0}
+
+
+def _open_archive(path: Path) -> zipfile.ZipFile:
     try:
-        meta = json.loads(str(raw.pop(META_KEY)[()]))
+        with open(path, "rb") as f:
+            magic = f.read(6)
+    except OSError as e:
+        raise ValueError(f"{path}: not a flightrl flight log ({_why(e)})") from None
+    if magic == b"\x93NUMPY":
+        raise ValueError(f"{path}: not a flightrl flight log (a .npy array, not an npz archive)")
+    try:
+        return zipfile.ZipFile(path)
+    except Exception as e:  # BadZipFile, truncated central directory, ...
+        raise ValueError(f"{path}: not a flightrl flight log ({_why(e)})") from None
+
+
+def _read_headers(path: Path, zf: zipfile.ZipFile) -> dict[str, _Header]:
+    """The .npy header of every member (magic, dtype, shape), reading nothing else."""
+    out: dict[str, _Header] = {}
+    for info in zf.infolist():
+        if not info.filename.endswith(".npy"):
+            raise ValueError(f"{path}: not a flightrl flight log (member {info.filename!r} is "
+                             "not a .npy array)")
+        key = info.filename[:-4]
+        try:
+            with zf.open(info) as fp:
+                version = np.lib.format.read_magic(fp)
+                reader = _HEADER_READERS.get(version)
+                if reader is None:
+                    raise ValueError(f"unsupported .npy format version {version}")
+                shape, fortran, dtype = reader(fp)
+        except Exception as e:  # bad magic, bad header, zlib / CRC errors, truncation
+            raise ValueError(f"{path}: not a flightrl flight log (corrupt archive: member "
+                             f"{key!r}: {_why(e)})") from None
+        if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None:
+            raise ValueError(f"{path}: array {key!r} has dtype {dtype}, not a plain numeric one")
+        out[key] = _Header(info, version, tuple(int(d) for d in shape), bool(fortran), dtype)
+    return out
+
+
+def _read_meta(path: Path, zf: zipfile.ZipFile, h: _Header) -> dict[str, Any]:
+    if h.dtype.kind != "U" or h.shape != () or h.nbytes > MAX_META_BYTES:
+        raise ValueError(f"{path}: not a flightrl flight log (bad {META_KEY}: a {h.dtype} array "
+                         f"of shape {h.shape}, expected a unicode scalar of at most "
+                         f"{MAX_META_BYTES >> 20} MiB)")
+    try:
+        meta = json.loads(str(_read_member(path, zf, h)[()]))
     except (ValueError, TypeError, IndexError) as e:
         raise ValueError(f"{path}: not a flightrl flight log (bad {META_KEY}: {e})") from None
     if not isinstance(meta, dict):
         raise ValueError(f"{path}: not a flightrl flight log ({META_KEY} is not an object)")
-    version = meta.get("schema_version")
-    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
-        raise ValueError(f"{path}: not a flightrl flight log (schema_version {version!r})")
-    if version > SCHEMA_VERSION:
-        raise ValueError(
-            f"{path}: schema version {version} is newer than this flightrl supports "
-            f"({SCHEMA_VERSION})"
-        )
-    for key in REQUIRED_ARRAYS:
-        if key not in raw:
-            raise ValueError(f"{path}: missing array {key!r}")
-    kwargs: dict[str, Any] = {k: meta[k] for k in META_FIELDS if k in meta}
+    return meta
+
+
+def _check_sizes(path: Path, headers: Mapping[str, _Header]) -> None:
+    """The bounds of the module docstring, on the declared shapes."""
+    n = headers["t"].shape[0] if len(headers["t"].shape) == 1 else 0
+    if n > MAX_STEPS:
+        raise ValueError(f"{path}: {n:,} steps, more than a flight log may have ({MAX_STEPS:,})")
+    total = sum(h.nbytes for h in headers.values())
+    budget = min(MAX_BYTES, EXPANSION_SLACK + MAX_EXPANSION * path.stat().st_size)
+    if total > budget:
+        raise ValueError(f"{path}: not a flightrl flight log (its arrays would take "
+                         f"{total / 2**20:,.0f} MiB, more than {budget / 2**20:,.0f} MiB for a "
+                         "file of this size)")
+
+
+def _read_member(path: Path, zf: zipfile.ZipFile, h: _Header) -> np.ndarray:
+    try:
+        with zf.open(h.member) as fp:
+            return np.lib.format.read_array(fp, allow_pickle=False)
+    except Exception as e:  # CRC errors, zlib errors, truncated members
+        raise ValueError(f"{path}: not a flightrl flight log (corrupt archive: "
+                         f"{_why(e)})") from None
+
+
+def _validated(path: Path, meta: dict[str, Any], raw: dict[str, np.ndarray]) -> FlightLog:
+    kwargs = dict(meta)
     kwargs.update({k: raw[k] for k in REQUIRED_ARRAYS + OPTIONAL_ARRAYS if k in raw})
     kwargs["reward_terms"] = _prefixed(raw, TERM_PREFIX)
     kwargs["extras"] = _prefixed(raw, EXTRA_PREFIX)
@@ -272,21 +378,6 @@ def load(path: str | os.PathLike) -> FlightLog:
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: {e}") from None
     return log
-
-
-def _read_npz(path: Path) -> dict[str, np.ndarray]:
-    """Every entry of the archive, fully read (so corrupt bytes surface here)."""
-    try:
-        obj = np.load(path, allow_pickle=False)
-    except Exception as e:  # BadZipFile, pickle refusal, bad magic, ...
-        raise ValueError(f"{path}: not a flightrl flight log ({_why(e)})") from None
-    if not isinstance(obj, np.lib.npyio.NpzFile):
-        raise ValueError(f"{path}: not a flightrl flight log (a .npy array, not an npz archive)")
-    try:
-        with obj:
-            return {key: obj[key] for key in obj.files}
-    except Exception as e:  # CRC errors, zlib errors, truncated members, bad headers
-        raise ValueError(f"{path}: not a flightrl flight log (corrupt archive: {_why(e)})") from None
 
 
 def _prefixed(raw: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

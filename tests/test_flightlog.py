@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import time
 import zipfile
 
 import numpy as np
@@ -10,6 +13,7 @@ import pytest
 
 import flightrl
 from flightrl.flightlog import (
+    MAX_STEPS,
     SCHEMA_VERSION,
     EpisodeRecorder,
     FlightLog,
@@ -204,3 +208,59 @@ def test_save_refuses_invalid_log(tmp_path):
     with pytest.raises(ValueError, match="ep.npz: cannot save"):
         save(log, tmp_path / "ep.npz")
     assert list(tmp_path.iterdir()) == []
+
+
+def _npy_header(shape, dtype="<f8") -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": dtype, "fortran_order": False,
+                                                "shape": shape})
+    return buf.getvalue()
+
+
+def test_crafted_archive_is_refused_from_its_headers(tmp_path):
+    """A zip bomb: 'extra/big' declares (50, 800000) float64 (305 MiB) of deflated zeros in a
+    ~0.3 MB file. The loader used to decompress it all (and a larger one of 1.4 MB took 1.7 GB);
+    the headers now say it is far bigger than a real log of this file size."""
+    path = save(make_log(), tmp_path / "ep.npz")
+    big = (50, 800_000)
+    with zipfile.ZipFile(path, "a", compression=zipfile.ZIP_DEFLATED) as z:
+        with z.open("extra/big.npy", "w", force_zip64=True) as f:
+            f.write(_npy_header(big))
+            zeros = bytes(1 << 20)
+            for _ in range(big[0] * big[1] * 8 >> 20):
+                f.write(zeros)
+    assert path.stat().st_size < 2 << 20
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"{path}: not a flightrl flight log \(its arrays would "
+                                         r"take 3\d\d MiB, more than \d+ MiB"):
+        load(path)
+    assert time.perf_counter() - t0 < 2
+
+
+@pytest.mark.parametrize("member, header, words", [
+    ("pos", ((50, 3), "|O"), "has dtype object"),
+    ("pos", ((50, 3, 2), "<f8"), r"array 'pos' has shape \(50, 3, 2\), expected \(50, 3\)"),
+    ("t", ((MAX_STEPS + 1,), "<f8"), "more than a flight log may have"),
+    ("meta_json", ((4,), "<U8"), "bad meta_json"),
+])
+def test_bad_headers_are_refused_before_reading(tmp_path, member, header, words):
+    """The member's header alone is wrong (its data is cut off): the error must come from the
+    header, not from reading the data."""
+    path = save(make_log(), tmp_path / "ep.npz")
+    with zipfile.ZipFile(path) as z:
+        members = {i.filename: z.read(i) for i in z.infolist() if i.filename != f"{member}.npy"}
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+        z.writestr(f"{member}.npy", _npy_header(*header) + b"\0" * 16)
+    with pytest.raises(ValueError, match=rf"{path}: .*{words}"):
+        load(path)
+
+
+def test_saved_logs_are_readable_by_others(tmp_path):
+    old = os.umask(0o022)
+    try:
+        path = save(make_log(5), tmp_path / "ep.npz")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644

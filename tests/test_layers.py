@@ -12,7 +12,8 @@ from pathlib import Path
 
 import flightrl
 
-# Higher numbers sit above lower ones. The foundation modules import no other flightrl module.
+# Higher numbers sit above lower ones. atomic (file writes) imports no other flightrl module;
+# the other foundation modules import only atomic.
 LAYERS = {
     "cli": 8,
     "training": 7,
@@ -25,7 +26,7 @@ LAYERS = {
     "sim": 2,
     "control": 1,
     "frames": 0,
-    "atomic": 0,
+    "atomic": -1,
     "flightlog": 0,
 }
 
