@@ -186,10 +186,12 @@ class FlightEnv(gym.Env):
         config: an `EnvConfig` (or None for defaults); keyword arguments override its fields,
             e.g. `FlightEnv(manoeuvre="circle", wind="steady:speed=3")`.
         reference: a `Reference` object to fly instead of `config.manoeuvre`.
-        render_mode: None or "rerun" (see `flightrl.viz.rerun`).
+        render_mode: None, "rerun" (see `flightrl.viz.rerun`) or "rgb_array" (`render()` returns
+            a uint8 (H, W, 3) frame, default 640 x 480, drawn by `flightrl.viz.video.FrameRenderer`;
+            render_kwargs go to it, e.g. width, height; needs the ``plot`` extra).
     """
 
-    metadata = {"render_modes": ["rerun"], "render_fps": 50}
+    metadata = {"render_modes": ["rerun", "rgb_array"], "render_fps": 50}
 
     def __init__(self, config: EnvConfig | None = None, reference: Reference | None = None,
                  render_mode: str | None = None, render_kwargs: dict | None = None, **overrides):
@@ -260,6 +262,7 @@ class FlightEnv(gym.Env):
         self.step_index = 0
         # --- render_mode="rerun": episode recording, see _RerunRender at the end of this file ---
         self._rerun = _RerunRender(self, self.render_kwargs) if render_mode == "rerun" else None
+        self._frames = None  # --- render_mode="rgb_array": a FrameRenderer, made at the first render()
 
     # ---------------------------------------------------------------------------- layout
     def _layout(self) -> list[tuple[str, int, int]]:
@@ -495,11 +498,27 @@ class FlightEnv(gym.Env):
         `flightrl.viz.rerun`); nothing is returned. With render_mode=None this does nothing."""
         if self._rerun is not None:  # --- render_mode="rerun" ---
             self._rerun.render()
+        if self.render_mode == "rgb_array":  # --- render_mode="rgb_array": one video frame ---
+            if self.state is None:
+                raise ValueError("FlightEnv.render(): call reset() first")
+            if self._frames is None:
+                from flightrl.viz.video import FrameRenderer
+
+                self._frames = FrameRenderer(aircraft=self.spec_aircraft.name,
+                                             vehicle=dict(self.spec_aircraft.geometry),
+                                             **self.render_kwargs)
+            return self._frames.frame(self.state.pos, self.state.quat,
+                                      ref_path=self._ref["pos"][: self.max_steps + 1],
+                                      ref_pos=self.reference_at(self.step_index)[0],
+                                      t=self.step_index * self.dt)
         return None
 
     def close(self) -> None:
         if getattr(self, "_rerun", None) is not None:  # --- render_mode="rerun" ---
             self._rerun.close()
+        if getattr(self, "_frames", None) is not None:  # --- render_mode="rgb_array" ---
+            self._frames.close()
+            self._frames = None
         self.sim = None
 
 
