@@ -19,7 +19,7 @@ Typical use (the trainer owns the env loop)::
         action = agent.explore(obs, global_step)          # uniform before learning_starts
         ... env.step, buffer.add(obs, action, r, real_next_obs, terminated, truncated)
         metrics = agent.train_step(buffer, global_step)   # runs gradient_steps per env step
-    agent.save_policy("policy.pt"); policy = load_policy("policy.pt")
+    agent.save_policy("policy.pt"); policy = load_policy("policy.pt")   # flightrl.agents.policy_file
 """
 
 from __future__ import annotations
@@ -47,9 +47,10 @@ from flightrl.agents.networks import (
 )
 from flightrl.agents.noise import GaussianNoise, OUNoise, sigma_at
 from flightrl.agents.optim import FastAdam, clip_grad_norm_
+from flightrl.agents.policy_file import POLICY_FORMAT, Policy, load_policy, payload
 from flightrl.agents.replay import Batch, ReplayBuffer
 
-POLICY_FORMAT = "flightrl-policy-v1"
+__all__ = ["DDPG", "DDPGConfig", "POLICY_FORMAT", "Policy", "load_policy", "polyak_", "preset"]
 
 
 # --- configuration -----------------------------------------------------------------------------
@@ -542,13 +543,8 @@ class DDPG(UpdateSchedule):
         tensors and plain python types, so the file loads with ``torch.load(weights_only=True)``.
         """
         actor = self.actor_target if target else self.actor
-        payload = {
-            "format": POLICY_FORMAT,
-            "spec": self.actor_spec(),
-            "state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
-            "extra": extra or {},
-        }
-        atomic.torch_save(payload, path)
+        weights = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}
+        atomic.torch_save(payload(self.actor_spec(), weights, extra), path)
 
 
 @torch.no_grad()
@@ -559,45 +555,3 @@ def polyak_(
     if isinstance(target, nn.Module):
         target, source = list(target.parameters()), list(source.parameters())
     torch._foreach_lerp_(target, source, tau)
-
-
-class Policy:
-    """A loaded actor: ``policy(obs) -> action`` on numpy arrays, deterministic, in [-1, 1]."""
-
-    def __init__(
-        self, module: nn.Module, spec: dict, extra: dict | None = None, device: str = "cpu"
-    ) -> None:
-        self.module, self.spec, self.extra = module.eval(), spec, extra or {}
-        self.device = torch.device(device)
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32)
-        x = torch.from_numpy(obs.reshape(-1, self.spec["obs_dim"])).to(self.device)
-        with torch.inference_mode():
-            action = self.module(x).cpu().numpy()
-        return action[0] if obs.ndim == 1 else action
-
-
-def load_policy(path: str | os.PathLike, device: str = "cpu") -> Policy:
-    """Load a file from :meth:`DDPG.save_policy` with ``torch.load(weights_only=True)``."""
-    try:
-        payload = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # torch raises several types for bad files
-        raise ValueError(f"{os.fspath(path)}: cannot load policy: {e}") from e
-    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
-        raise ValueError(f"{os.fspath(path)}: not a flightrl policy file")
-    try:
-        spec = payload["spec"]
-        # The layer sizes must match the stored weights before anything is allocated, so an
-        # edited spec (obs_dim = 10**9) cannot make us allocate gigabytes.
-        sizes = (spec["obs_dim"], *spec["hidden"], spec["act_dim"])
-        n_params = sum((int(a) + 1) * int(b) for a, b in zip(sizes[:-1], sizes[1:], strict=False))
-        stored = sum(v.numel() for v in payload["state_dict"].values())
-        if n_params != stored or min(int(x) for x in sizes) < 1:
-            raise ValueError(f"spec {spec!r} does not match the {stored} stored weights")
-        actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"])
-        actor.load_state_dict(payload["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:  # a malformed or edited file
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise ValueError(f"{os.fspath(path)}: malformed policy file ({type(e).__name__}: {msg})") from None
-    return Policy(actor.to(device), spec, payload.get("extra"), device)
