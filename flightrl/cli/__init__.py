@@ -95,7 +95,8 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for module in ("flightrl.training.offpolicy", "flightrl.evaluation.evaluate", "flightrl.logs.replay", "flightrl.training.sweep"):
+    for module in ("flightrl.training.offpolicy", "flightrl.evaluation.evaluate", "flightrl.logs.replay", "flightrl.training.sweep",
+                   "flightrl.cli.plot"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:
