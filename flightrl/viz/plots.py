@@ -117,13 +117,20 @@ def euler_deg(quat: np.ndarray, max_tilt_deg: float = EULER_MAX_TILT_DEG) -> np.
     """Roll, pitch and unwrapped yaw (N, 3), deg; NaN where the tilt is >= `max_tilt_deg`.
 
     Z-Y-X Euler angles jump and lose meaning near pitch +-90 deg and when inverted; below the
-    tilt bound they are well defined. Yaw is unwrapped over the whole series, then masked.
+    tilt bound they are well defined. Yaw is unwrapped within each shown stretch, and each
+    stretch after a hidden one is shifted by whole turns to start nearest where the last ended.
     """
     q = frames.quat_normalize(np.asarray(quat, dtype=float))
-    e = frames.quat_to_euler(q)
-    e[:, 2] = np.unwrap(e[:, 2])
-    e = np.degrees(e)
-    e[tilt_deg(q) >= max_tilt_deg] = np.nan
+    e = np.degrees(frames.quat_to_euler(q))
+    shown = tilt_deg(q) < max_tilt_deg
+    e[~shown] = np.nan
+    prev = None
+    for i, j in _spans(shown):
+        yaw = np.degrees(np.unwrap(np.radians(e[i:j, 2])))
+        if prev is not None:
+            yaw -= 360.0 * np.round((yaw[0] - prev) / 360.0)
+        e[i:j, 2] = yaw
+        prev = yaw[-1]
     return e
 
 
@@ -139,6 +146,8 @@ def _track_errors(log: flightlog.FlightLog) -> tuple[np.ndarray, np.ndarray]:
 def plot_flight(log: flightlog.FlightLog | str | os.PathLike, path: str | os.PathLike,
                 title: str | None = None) -> Path:
     """Draw one flight log (a FlightLog or a ``.npz`` path) to the PNG `path`; return it."""
+    from matplotlib.ticker import MaxNLocator
+
     if not isinstance(log, flightlog.FlightLog):
         log = flightlog.load(log)
     t = np.asarray(log.t, dtype=float)
@@ -183,6 +192,8 @@ def plot_flight(log: flightlog.FlightLog | str | os.PathLike, path: str | os.Pat
     ax.set_xlabel("east m")
     ax.set_ylabel("north m")
     ax.set_zlabel("up m")
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(5))
     ax.set_title("path (world ENU)", fontsize=10)
     ax.legend(**_LEGEND)
 
