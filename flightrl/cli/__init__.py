@@ -96,7 +96,8 @@ def _load_extra_commands() -> None:
     import importlib
 
     for module in ("flightrl.training.offpolicy", "flightrl.evaluation.evaluate", "flightrl.logs.replay", "flightrl.training.sweep",
-                   "flightrl.cli.plot"):
+                   "flightrl.cli.plot",
+                   "flightrl.cli.export"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:
