@@ -31,8 +31,8 @@ from pathlib import Path
 from flightrl import flightlog
 from flightrl.control.registry import make_controller
 from flightrl.envs import FlightEnv
-from flightrl.evaluation.metrics import episode_metrics
-from flightrl.envs.rollout import rollout, track
+from flightrl.envs.rollout import rollout
+from flightrl.evaluation.metrics import episode_metrics, track
 from flightrl.viz.rerun import RerunSink
 
 MODES = ("off", "save", "save+flush")

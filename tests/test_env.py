@@ -154,8 +154,9 @@ def test_random_start_begins_episodes_along_the_reference_in_its_state():
         obs, info = env.reset(seed=seed)
         k = env.step_index
         assert info["t"] == pytest.approx(k * env.dt) and 0 <= k <= env.max_steps // 2
-        np.testing.assert_allclose(env.state.pos, env._ref["pos"][k], atol=1e-6)
-        np.testing.assert_allclose(env.state.vel, env._ref["vel"][k], atol=1e-6)
+        ref_pos, ref_vel, _, _ = env.reference_at(k)
+        np.testing.assert_allclose(env.state.pos, ref_pos, atol=1e-6)
+        np.testing.assert_allclose(env.state.vel, ref_vel, atol=1e-6)
         np.testing.assert_allclose(obs[:6], 0.0, atol=1e-5)  # no position or velocity error
         inverted += env.state.rot[2, 2] < -0.9
         starts.append(k)
@@ -256,3 +257,50 @@ def test_attitude_lookahead_shows_the_reference_attitude_ahead():
     assert np.abs(blocks["att_error_6d"] - identity_6d).max() < 0.1
     assert np.abs(blocks["att_lookahead"][-6:] - identity_6d).max() > 0.5  # the flip, 0.5 s ahead
     check_env(env, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS) + sorted(DISCRETE_ENV_IDS))
+def test_raw_step_before_reset_says_to_reset_first(env_id):
+    """Without gymnasium's order-enforcing wrapper every id used to raise AttributeError."""
+    env = gym.make(env_id).unwrapped
+    action = env.action_space.sample()
+    with pytest.raises(gym.error.ResetNeeded, match=r"step\(\) before reset\(\): call reset\(\) first"):
+        env.step(action)
+    env.reset(seed=0)
+    env.step(action)  # fine once reset
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS) + sorted(DISCRETE_ENV_IDS))
+@pytest.mark.parametrize("seed", [-1, 1.5, "3", True])
+def test_reset_refuses_a_bad_seed_with_value_error(env_id, seed):
+    env = gym.make(env_id).unwrapped
+    with pytest.raises(ValueError, match=r"reset\(seed=\.\.\.\) takes None or an integer >= 0"):
+        env.reset(seed=seed)
+    env.reset(seed=np.int64(3))  # a numpy integer is a fine seed
+    env.close()
+
+
+def test_public_seams_match_the_observation():
+    """What rollout, recorders and controllers read: the reference, its look-ahead points, the
+    action span and the current observation."""
+    env = FlightEnv(manoeuvre="circle:radius=2,speed=1,laps=0.2", lookahead=4, lookahead_s=0.4)
+    obs0, _ = env.reset(seed=1)
+    np.testing.assert_array_equal(env.observation(), obs0)
+    for _ in range(7):
+        obs, *_ = env.step(np.zeros(4))
+    np.testing.assert_array_equal(env.observation(), obs)
+    i = env.step_index
+    ref_pos, ref_vel, _, _ = env.reference_at(i)
+    look = env.lookahead_at(i)
+    assert look.shape == (4, 3)
+    np.testing.assert_allclose(look[-1], env.reference_at(i + 20)[0])  # 0.4 s = 20 steps ahead
+    # The look-ahead block of the observation is R^T (p_ref(t + k h) - p), k = 1..K.
+    rot = env.state.rot
+    i0, i1 = next((s, e) for n, s, e in env.obs_layout if n == "lookahead")
+    np.testing.assert_allclose(obs[i0:i1], ((look - env.state.pos) @ rot).ravel(), atol=1e-5)
+    assert env.reference_path.shape == (env.max_steps + 1, 3)
+    hover, up, down = env.action_span
+    assert hover.shape == up.shape == down.shape == (4,) and np.all(up > 0) and np.all(down > 0)
+    np.testing.assert_allclose(hover, env.hover)
+    assert env.rotor_rpm() is None or env.rotor_rpm().shape == (len(env.spec_aircraft.rpm_props),)

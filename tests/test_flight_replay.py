@@ -182,6 +182,27 @@ def test_render_mode_rerun_writes_one_rrd_per_episode(tmp_path):
         assert read_rrd_summary(rrd)["/world/vehicle"] == n
 
 
+def test_rerun_recorder_wrapper_records_what_render_mode_records(tmp_path):
+    """The wrapper (on an env made without render_mode) and render_mode="rerun" write the
+    same steps; the wrapper's log matches a plain rollout's."""
+    from flightrl.envs.recording import RerunRecorder
+
+    env = RerunRecorder(gym.make("flightrl/QuadHover-v0", manoeuvre="hover:duration=0.5"),
+                        directory=tmp_path / "w", name="w")
+    direct = FlightEnv(config=env.unwrapped.config, render_mode="rerun",
+                       render_kwargs={"directory": tmp_path / "d", "name": "d"})
+    for e in (env, direct):
+        e.reset(seed=4)
+        while not any(e.step(np.full(4, 0.1))[2:4]):
+            pass
+        e.close()
+    (w,) = (tmp_path / "w").glob("*.rrd")
+    (d,) = (tmp_path / "d").glob("*.rrd")
+    assert read_rrd_summary(w) == read_rrd_summary(d)
+    np.testing.assert_array_equal(read_rrd_column(w, "/plots/pos_error", "Scalars:scalars"),
+                                  read_rrd_column(d, "/plots/pos_error", "Scalars:scalars"))
+
+
 def test_render_mode_rerun_passes_check_env(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     env_id = sorted(ENV_IDS)[0]

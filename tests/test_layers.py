@@ -34,12 +34,10 @@ ROOT = Path(flightrl.__file__).resolve().parent
 
 # Edges still to remove (each one must still exist, so this list can only shrink).
 PENDING = {
-    "flightrl.envs.rollout -> flightrl.evaluation.metrics",
     "flightrl.evaluation.evaluate -> flightrl.training.discrete",
     "flightrl.evaluation.evaluate -> flightrl.cli",
     "flightrl.logs.replay -> flightrl.cli",
     "flightrl.training.offpolicy -> flightrl.cli",
-    "flightrl.envs.flight_env -> flightrl.envs.rollout",
     "flightrl.evaluation.parallel -> flightrl.evaluation.evaluate",
     "flightrl.training.discrete -> flightrl.training.offpolicy",
 }

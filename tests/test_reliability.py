@@ -630,7 +630,7 @@ def test_recorded_episodes_free_their_rerun_streams(tmp_path):
         env.reset(seed=ep)
         while not env.step(np.zeros(4))[3]:
             pass
-    env._rerun.sink.flush()
+    env.recording.sink.flush()
     before = _threads()
     for ep in range(30):
         env.reset(seed=ep)

@@ -133,8 +133,8 @@ class HeliController:
         env = (env or self.env).unwrapped
         u = self.controls(env)
         hover = env.hover
-        up = np.maximum(np.asarray(env._span_up), 1e-9)  # the env's mapping, incl. action_scale
-        down = np.maximum(np.asarray(env._span_down), 1e-9)
+        _, up, down = env.action_span  # the env's mapping, incl. action_scale
+        up, down = np.maximum(up, 1e-9), np.maximum(down, 1e-9)
         action = np.where(u >= hover, (u - hover) / up, (u - hover) / down)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 

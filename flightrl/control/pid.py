@@ -95,7 +95,7 @@ class PIDController:
         rotor = self.unmix @ np.array([thrust, *tau])
         speed = np.sqrt(np.clip(rotor, 0.0, p["max_thrust"]) / p["max_thrust"])
         hover = env.hover
-        up, down = np.asarray(env._span_up), np.asarray(env._span_down)
+        _, up, down = env.action_span
         action = np.where(speed >= hover, (speed - hover) / up, (speed - hover) / down)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 

@@ -26,6 +26,9 @@ continuous observation to its index, so both views of one state agree.
     waypoints  [wp - p (3) m, v (3) m/s, wp' - wp (3) m,  index: wp - p binned per axis
                 waypoints left / n]
 
+`step()` before `reset()` raises `gymnasium.error.ResetNeeded`; `reset(seed=...)` takes None or
+an int >= 0 (ValueError otherwise), as `FlightEnv`.
+
 Episode end, as in `FlightEnv`: `terminated` for a crash (`info["termination"]` names it) and,
 for the waypoint course, when the last waypoint is reached (`info["termination"]` is
 "course complete", `info["success"]` True); `truncated` only at the time limit. Never both.
@@ -43,7 +46,7 @@ import numpy as np
 
 from flightrl import frames
 from flightrl.control.pid import PIDController, position_loop
-from flightrl.envs.flight_env import EnvConfig, FlightEnv
+from flightrl.envs.flight_env import EnvConfig, FlightEnv, check_seed
 from flightrl.sim.jsbsim import InitialState
 
 OBS_BOUND = 10.0  # continuous observations are clipped to +-this (m, m/s)
@@ -166,12 +169,19 @@ class _InnerLoopEnv(gym.Env):
         self.repeat = int(round(self.config.control_hz / self.config.decision_hz))
         self.dt = 1.0 / self.config.decision_hz  # s per decision
         self.max_steps = -(-self.flight.max_steps // self.repeat)  # decisions per episode
+        self._started = False  # reset() has run
+
+    def _check_started(self) -> None:
+        if not self._started:
+            raise gym.error.ResetNeeded(f"{type(self).__name__}.step() before reset(): "
+                                        "call reset() first")
 
     def _reset_flight(self, ic: InitialState) -> None:
         # The FlightEnv gets a seed drawn from our generator: the whole episode follows `seed`.
         self.flight.reset(seed=int(self.np_random.integers(2**31)), options={"initial_state": ic})
         self.ctl.reset()
         self.step_index = 0
+        self._started = True
 
     def _fly(self, inner_action, on_inner_step) -> tuple[bool, bool, str]:
         """Hold one command for `repeat` inner steps. Returns (terminated, truncated, reason)."""
@@ -247,7 +257,7 @@ class QuadAltitudeDiscreteEnv(_InnerLoopEnv):
         return float(lo + (np.clip(a[0], -1.0, 1.0) + 1.0) * 0.5 * (hi - lo))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed, f"{type(self).__name__}.reset"))
         rng, cfg = self.np_random, self.config
         fe = self.flight
         ref_pos, ref_vel, ref_quat, ref_rates = fe.reference_at(0)
@@ -258,6 +268,7 @@ class QuadAltitudeDiscreteEnv(_InnerLoopEnv):
         return self._obs(), {"t": 0.0}
 
     def step(self, action):
+        self._check_started()
         level = self.level_of(action)
         fe, cfg, ctl = self.flight, self.config, self.ctl
         costs: list[float] = []
@@ -347,7 +358,7 @@ class QuadWaypointsDiscreteEnv(_InnerLoopEnv):
         return np.array(out)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed, f"{type(self).__name__}.reset"))
         self.waypoints = self._course(self.np_random)
         self.target = 0
         self._reset_flight(InitialState())
@@ -355,6 +366,7 @@ class QuadWaypointsDiscreteEnv(_InnerLoopEnv):
         return self._obs(), {"t": 0.0, "waypoints": self.waypoints.copy()}
 
     def step(self, action):
+        self._check_started()
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)) \
                 or not 0 <= action < len(DIRECTIONS):
             raise ValueError(f"action must be an integer in [0, {len(DIRECTIONS) - 1}] "

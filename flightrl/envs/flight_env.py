@@ -20,6 +20,13 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
 `env.obs_layout` lists (name, start, end) of each block; with the default K = 5 and a quadrotor
 the observation has 43 elements.
 
+What other modules read of an env (its public seams): `state` (the JSBSim state after the last
+step), `step_index`, `observation()` (the current observation, as the last step returned it),
+`reference_at(step)` and `lookahead_at(step)` (the tabulated reference), `reference_path` (the
+reference positions over the episode), `action_span` (hover, up, down: how actions map onto
+the controls), `prev_action`, `rotor_rpm()`, `initial_state` and `config`. `step()` before
+`reset()` raises `gymnasium.error.ResetNeeded`; `reset(seed=...)` takes None or an int >= 0.
+
 Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
 range (`AircraftSpec.control_low/high`) times `action_scale`, linear on each side of hover, so the
 whole range stays reachable (at action_scale 1) even when hover is not mid-range. Values outside
@@ -47,8 +54,8 @@ import gymnasium as gym
 import numpy as np
 
 from flightrl import frames
-from flightrl.sim.aircraft import AircraftSpec, get_aircraft
 from flightrl.manoeuvres import Reference, ReferenceDistribution
+from flightrl.sim.aircraft import AircraftSpec, get_aircraft
 from flightrl.sim.jsbsim import InitialState, Simulator
 from flightrl.sim.wind import make_wind
 
@@ -174,6 +181,15 @@ class EnvConfig:
             raise ValueError(f"max_pos_error must be positive, got {self.max_pos_error}")
 
 
+def check_seed(seed, who: str = "FlightEnv.reset") -> int | None:
+    """`seed` as an int >= 0 (or None); ValueError saying what a seed must be otherwise."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{who}(seed=...) takes None or an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
 def _random_unit(rng: np.random.Generator) -> np.ndarray:
     v = rng.normal(size=3)
     return v / max(np.linalg.norm(v), 1e-12)
@@ -226,7 +242,7 @@ class FlightEnv(gym.Env):
         self.sim = Simulator(a.model, cfg.sim_hz, cfg.origin_agl, a.max_rate, a.max_speed, a.min_agl)
         self.substeps = int(round(cfg.sim_hz / cfg.agent_hz))
         self.dt = 1.0 / cfg.agent_hz
-        a.prepare(self.sim)  # one-off start-up (e.g. the AH-1S lift-off); issue 6
+        a.prepare(self.sim)  # one-off start-up (e.g. the AH-1S lift-off)
         self.hover = a.hover_command(self.sim)
         low, high = np.asarray(a.control_low), np.asarray(a.control_high)
         if not np.all((low <= self.hover) & (self.hover <= high)):  # e.g. far too high up to hover
@@ -234,7 +250,8 @@ class FlightEnv(gym.Env):
                              f"hover command {np.round(self.hover, 3).tolist()} is outside its "
                              f"control range {list(a.control_low)}..{list(a.control_high)}")
         self._control_nodes = [self.sim.node(p) for p in a.control_props]
-        self._rpm_nodes = [self.sim.node(p) for p in a.rpm_props] if a.rotor_obs else []
+        self._rpm_all = [self.sim.node(p) for p in a.rpm_props]  # rotor_rpm()
+        self._rpm_nodes = self._rpm_all if a.rotor_obs else []  # observed
         self.n_act = a.n_controls
         self.stride = max(1, int(round(cfg.lookahead_s / cfg.lookahead / self.dt)))
         duration = cfg.episode_s if cfg.episode_s is not None else cfg.lead_in_s + self.reference.duration
@@ -260,8 +277,12 @@ class FlightEnv(gym.Env):
         self._init_scale = 1.0
         self.state = None
         self.step_index = 0
-        # --- render_mode="rerun": episode recording, see _RerunRender at the end of this file ---
-        self._rerun = _RerunRender(self, self.render_kwargs) if render_mode == "rerun" else None
+        # --- render_mode="rerun": episode recording (flightrl.envs.recording) ---
+        self._rerun = None
+        if render_mode == "rerun":
+            from flightrl.envs.recording import EpisodeRecording
+
+            self._rerun = EpisodeRecording(self, self.render_kwargs)
         self._frames = None  # --- render_mode="rgb_array": a FrameRenderer, made at the first render()
 
     # ---------------------------------------------------------------------------- layout
@@ -314,6 +335,11 @@ class FlightEnv(gym.Env):
         self.config.reward = dataclasses.replace(self.config.reward, **{name: float(value)})
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
+        if self.sim is None:
+            raise gym.error.ClosedEnvironmentError("FlightEnv.reset(): the env is closed")
+        if self._rerun is not None:  # --- render_mode="rerun" ---
+            self._rerun.begin(seed)
         super().reset(seed=seed)
         rng = self.np_random
         c = self._init_scale
@@ -339,15 +365,17 @@ class FlightEnv(gym.Env):
         self.initial_state = ic
         self.wind.reset(np.random.default_rng(rng.integers(2**63)))
         hover_controls = dict(zip(self.spec_aircraft.control_props, self.hover.tolist(), strict=True))
-        self.state = self.spec_aircraft.reset(self.sim, ic, hover_controls)  # spin-up; issue 6
+        self.state = self.spec_aircraft.reset(self.sim, ic, hover_controls)  # rotor spin-up
         self.step_index = k
         self._prev = [0.0] * self.n_act
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
         self._apply_wind()
-        obs = self._observation()
+        obs = self.observation()
         return obs, {"t": k * self.dt, "initial_state": ic.as_dict(), "reference": self.reference.spec}
 
     def step(self, action):
+        if self.state is None:
+            raise gym.error.ResetNeeded("FlightEnv.step() before reset(): call reset() first")
         a = self._check_action(action)
         hover, up, down = self._hover_list, self._span_up, self._span_down
         for node, ai, h, su, sd in zip(self._control_nodes, a, hover, up, down, strict=True):
@@ -376,6 +404,8 @@ class FlightEnv(gym.Env):
         self._prev = a
         info = {"t": self.step_index * self.dt, "reward_terms": terms, "termination": reason,
                 "pos_error": math.sqrt(terms["pos"]) if math.isfinite(terms["pos"]) else math.inf}
+        if self._rerun is not None:  # --- render_mode="rerun" ---
+            self._rerun.record(reward, terminated, truncated, info)
         return obs, float(reward), terminated, truncated, info
 
     # --------------------------------------------------------------------------- helpers
@@ -479,7 +509,11 @@ class FlightEnv(gym.Env):
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
         return [a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22]
 
-    def _observation(self) -> np.ndarray:
+    def observation(self) -> np.ndarray:
+        """The current observation (what the last step or reset returned; see the module
+        docstring). Observing again changes nothing."""
+        if self.state is None:
+            raise gym.error.ResetNeeded("FlightEnv.observation() before reset(): call reset() first")
         return self._observe(self.state, self._prev)[0]
 
     @property
@@ -488,10 +522,38 @@ class FlightEnv(gym.Env):
         return np.array(self._prev)
 
     def reference_at(self, step: int):
-        """Reference (pos, vel, quat, rates) at an agent step index."""
+        """Reference (pos m, vel m/s, quat wxyz, rates rad/s) at an agent step index (steps
+        past the end give the last one)."""
         i = min(step, self.max_steps)
         r = self._ref
         return r["pos"][i], r["vel"][i], r["quat"][i], r["rates"][i]
+
+    def lookahead_at(self, step: int) -> np.ndarray:
+        """The K look-ahead points the observation sees at an agent step index: reference
+        positions (K, 3), m, `lookahead_s / K` apart in time."""
+        j, s, k = min(step, self.max_steps), self.stride, self.config.lookahead
+        return self._ref["pos"][j + s: j + s * k + 1: s]
+
+    @property
+    def reference_path(self) -> np.ndarray:
+        """Reference positions at every agent step of the episode, (max_steps + 1, 3), m."""
+        return self._ref["pos"][: self.max_steps + 1]
+
+    @property
+    def action_span(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(hover, up, down): control = hover + a * up for an action a >= 0, hover + a * down
+        for a < 0 (each (A,), in the controls' units, `action_scale` included)."""
+        return (np.array(self._hover_list), np.array(self._span_up), np.array(self._span_down))
+
+    def rotor_rpm(self) -> np.ndarray | None:
+        """The rotor speeds now, rpm (None for an aircraft without rotor-speed properties)."""
+        return np.array([n.get_double_value() for n in self._rpm_all]) if self._rpm_all else None
+
+    @property
+    def recording(self):
+        """With render_mode="rerun": the `flightrl.envs.recording.EpisodeRecording` (its
+        ``sink``, ``paths``); else None."""
+        return self._rerun
 
     def render(self):
         """With render_mode="rerun" the episode streams to Rerun as it is flown (see
@@ -520,116 +582,3 @@ class FlightEnv(gym.Env):
             self._frames.close()
             self._frames = None
         self.sim = None
-
-
-# ------------------------------------------------------------------------------------------------
-# render_mode="rerun" (added for flightrl.logs.replay / flightrl.viz.rerun; FlightEnv itself only holds
-# `self._rerun` and calls render()/close() on it).
-
-
-class _RerunRender:
-    """Records a FlightEnv's episodes and sends them to Rerun (`render_mode="rerun"`).
-
-    The env's ``step`` / ``reset`` are wrapped on the instance, so envs without rendering pay
-    nothing. Each step goes into an `EpisodeRecorder` with the fields `flightrl.envs.rollout` records;
-    ``render()`` sends the steps not sent yet as a live chunk; at the episode end (terminated or
-    truncated), at a reset mid-episode, or at ``close()``, the episode is finished as one
-    recording named ``<name>_ep<k>``.
-
-    ``render_kwargs``: ``mode`` (save | serve | connect | off, default save), ``directory``
-    (save; default ``logs/render``), ``url`` (connect), ``port`` (serve gRPC port, 0 = any free
-    one), ``web`` (serve the web viewer too), ``name`` (episode name prefix; default
-    ``<aircraft>_<manoeuvre>_<6 hex>``), ``controller`` (stored in the flight-log metadata).
-    The sink is opened at the first data, so an env that never steps writes nothing.
-    """
-
-    KEYS = ("mode", "directory", "url", "port", "web", "name", "controller")
-
-    def __init__(self, env: FlightEnv, kwargs: dict) -> None:
-        import uuid
-
-        from flightrl.flightlog import EpisodeRecorder
-        from flightrl.viz.rerun import MODES
-
-        unknown = sorted(set(kwargs) - set(self.KEYS))
-        if unknown:
-            raise ValueError(f"unknown render_kwargs {unknown}; valid: {list(self.KEYS)}")
-        self.mode = str(kwargs.get("mode", "save"))
-        if self.mode not in MODES:
-            raise ValueError(f"render_kwargs mode must be one of {MODES}, got {self.mode!r}")
-        self.kwargs = kwargs
-        man = str(env.config.manoeuvre).split(":")[0].replace("/", "_").replace(".", "_")
-        self.name = str(kwargs.get("name") or f"{env.config.aircraft}_{man}_{uuid.uuid4().hex[:6]}")
-        self.env = env
-        self.rec = EpisodeRecorder(capacity=env.max_steps + 1)
-        self.sink = None
-        self.episode = 0
-        self.seed: int | None = None
-        self.paths: list = []  # .rrd files written (save mode)
-        self._rpm = [env.sim.node(p) for p in env.spec_aircraft.rpm_props]
-        env.step = self.step  # instance attributes shadow the class's methods
-        env.reset = self.reset
-
-    @property
-    def episode_name(self) -> str:
-        return f"{self.name}_ep{self.episode:04d}"
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if len(self.rec):
-            self._finish(False, False, "reset before the end")
-        self.seed = seed
-        return type(self.env).reset(self.env, seed=seed, options=options)
-
-    def step(self, action):
-        env = self.env
-        out = type(env).step(env, action)
-        _, reward, terminated, truncated, info = out
-        st, ref = env.state, env._ref
-        j, s, k = min(env.step_index, env.max_steps), env.stride, env.config.lookahead
-        self.rec.append(
-            t=info["t"], pos=st.pos, vel=st.vel, quat=st.quat, rates=st.rates,
-            action=env.prev_action, reward=reward, ref_pos=ref["pos"][j], ref_vel=ref["vel"][j],
-            ref_quat=ref["quat"][j], ref_rates=ref["rates"][j], reward_terms=info["reward_terms"],
-            lookahead=ref["pos"][j + s: j + s * k + 1: s],
-            rotor_rpm=np.array([n.get_double_value() for n in self._rpm]) if self._rpm else None,
-        )
-        if terminated or truncated:
-            self._finish(terminated, truncated, info["termination"])
-        return out
-
-    def render(self) -> None:
-        if len(self.rec):
-            self._open().log_chunk(self.rec.view(**self._meta()), self.episode_name)
-
-    def close(self) -> None:
-        if len(self.rec):
-            self._finish(False, False, "closed before the end")
-        if self.sink is not None:
-            self.sink.close()
-            self.sink = None
-
-    def _meta(self) -> dict:
-        from flightrl.envs.rollout import env_meta
-
-        return {**env_meta(self.env), "seed": self.seed,
-                "controller": str(self.kwargs.get("controller", ""))}
-
-    def _open(self):
-        if self.sink is None:
-            from flightrl.viz.rerun import RerunSink
-
-            kw = self.kwargs
-            self.sink = RerunSink(self.mode, directory=kw.get("directory", "logs/render"),
-                                  url=kw.get("url"), grpc_port=int(kw.get("port", 9876)),
-                                  web=bool(kw.get("web", False)))
-        return self.sink
-
-    def _finish(self, terminated: bool, truncated: bool, reason: str) -> None:
-        env = self.env
-        log = self.rec.finish(self._meta(), initial_state=env.initial_state.as_dict(),
-                              terminated=bool(terminated), truncated=bool(truncated),
-                              reason=reason)
-        path = self._open().log_episode(log, self.episode_name)
-        if path is not None:
-            self.paths.append(path)
-        self.episode += 1

@@ -87,8 +87,8 @@ import flightrl
 from flightrl import flightlog
 from flightrl.envs.flight_env import FlightEnv, InitRanges
 from flightrl.manoeuvres import Flip, InvertedHover, Reference, Step, make
-from flightrl.evaluation.metrics import aggregate, episode_metrics, format_table
-from flightrl.envs.rollout import Policy, rollout, track
+from flightrl.evaluation.metrics import aggregate, episode_metrics, format_table, track
+from flightrl.envs.rollout import Policy, rollout
 from flightrl.sim.wind import make_wind
 
 SCHEMA = "flightrl.eval/1"

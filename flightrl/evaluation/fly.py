@@ -7,8 +7,8 @@ from pathlib import Path
 from flightrl import flightlog
 from flightrl.control.registry import make_controller
 from flightrl.envs.flight_env import FlightEnv
-from flightrl.evaluation.metrics import episode_metrics
-from flightrl.envs.rollout import rollout, track
+from flightrl.envs.rollout import rollout
+from flightrl.evaluation.metrics import episode_metrics, track
 
 
 def fly(aircraft: str = "quadrotor", manoeuvre: str = "hover", controller: str = "pid",

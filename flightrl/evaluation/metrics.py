@@ -1,5 +1,6 @@
 """Tracking metrics for evaluation episodes (pure numpy; scipy only for the t quantile).
 
+`track(log, lead_in_s)` is the `Track` of a flight log (`flightrl.flightlog.FlightLog`).
 `episode_metrics(track, kind, **opts)` turns one episode (a `Track`) into a flat dict; `aggregate`
 combines the dicts of many episodes (the `eval.json` record of a manoeuvre) and `format_table`
 prints them. All means are over samples, so the track should be logged at a fixed rate. Metrics
@@ -78,6 +79,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from flightrl.flightlog import FlightLog
 from flightrl.frames import geodesic_angle, quat_to_euler, quat_to_rotmat, tilt_angle
 
 KINDS = ("tracking", "step", "flip", "inverted")
@@ -168,6 +170,19 @@ class Track:
         if not mask.any():
             raise ValueError(f"window ({t0}, {t1}) s holds no samples of t in [{self.t[0]}, {self.t[-1]}]")
         return self.select(mask)
+
+
+def track(log: FlightLog, lead_in_s: float = 0.0) -> Track:
+    """The metrics view of a flight log, without the first `lead_in_s` seconds."""
+    tr = Track(
+        t=log.t, pos=log.pos, ref_pos=log.ref_pos, vel=log.vel, ref_vel=log.ref_vel,
+        quat=log.quat, ref_quat=log.ref_quat, rates=log.rates, ref_rates=log.ref_rates,
+        action=log.action, hover_action=np.zeros(log.action.shape[1]),
+        crashed=bool(log.terminated), reason=log.reason,
+    )
+    if lead_in_s > 0:
+        tr = tr.window(lead_in_s, float(log.t[-1]) + 1.0)
+    return tr
 
 
 def _rms(x: np.ndarray) -> float:

@@ -452,7 +452,7 @@ class Trainer:
             return self.agent.act(obs, deterministic=True)
 
         log = rollout(env, policy, seed=10_000, controller=f"{t.algo}@{step}")
-        final = env._observation()
+        final = env.observation()
         obs = torch.from_numpy(np.stack(seen + [final]))
         act = torch.from_numpy(log.action.astype(np.float32))
         with torch.no_grad():

@@ -48,7 +48,6 @@ import json
 import os
 import re
 import socket
-import tempfile
 import uuid
 import warnings
 from collections.abc import Callable
@@ -62,12 +61,14 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from flightrl import atomic
 from flightrl.flightlog import FlightLog
 from flightrl.frames import quat_to_euler
 
 Mode = Literal["off", "save", "serve", "connect"]
 MODES: tuple[str, ...] = ("off", "save", "serve", "connect")
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+DEFAULT_BIND = "127.0.0.1"  # serve mode listens on this machine only unless told otherwise
 _NAMESPACE = uuid.UUID("6f1c1f4e-57d1-4c5e-9f0e-6a3c1b2f7a10")  # flightrl recording ids
 
 DEFAULT_QUAD = {"arm_length_m": 0.225, "arm_angle_deg": 45.0, "rotor_radius_m": 0.127,
@@ -104,9 +105,11 @@ class RerunSink:
     """Sends FlightLogs to Rerun according to `mode`.
 
     - ``off``: nothing (also forced by ``RERUN=off``).
-    - ``save``: ``<directory>/<name>.rrd`` per episode, written atomically.
-    - ``serve``: hosts a gRPC server in this process on `grpc_port` (0 picks a free port); with
-      `web=True` also a web viewer on `web_port` whose URL is printed (no browser is opened).
+    - ``save``: ``<directory>/<name>.rrd`` per episode, written atomically (`flightrl.atomic`).
+    - ``serve``: hosts a gRPC server in this process on `grpc_port` (0 picks a free port),
+      listening on `bind` (default 127.0.0.1; "0.0.0.0" exposes it, unauthenticated, to every
+      host that can reach this one); with `web=True` also a web viewer on `web_port` whose URL
+      is printed (no browser is opened).
     - ``connect``: streams to an already running viewer at `url`; if it is unreachable, warns
       once and drops episodes until it is back.
 
@@ -121,6 +124,7 @@ class RerunSink:
         directory: str | os.PathLike | None = None,
         url: str | None = None,
         grpc_port: int = 9876,
+        bind: str = DEFAULT_BIND,
         web: bool = False,
         web_port: int = 9090,
         memory_limit: str = "512MiB",
@@ -150,7 +154,7 @@ class RerunSink:
             self.directory = Path(directory)
             self.directory.mkdir(parents=True, exist_ok=True)
         elif self.mode == "serve":
-            self._serve(grpc_port, memory_limit, web, web_port)
+            self._serve(grpc_port, bind, memory_limit, web, web_port)
         elif self.mode == "connect":
             self.url = url or DEFAULT_URL
             self._addr = _parse_grpc_url(self.url)
@@ -235,16 +239,21 @@ class RerunSink:
 
     # -- setup --
 
-    def _serve(self, port: int, memory_limit: str, web: bool, web_port: int) -> None:
-        port = _free_port() if port == 0 else int(port)
-        if not _port_free(port):
-            raise OSError(f"Rerun gRPC port {port} is already in use")
+    def _serve(self, port: int, bind: str, memory_limit: str, web: bool, web_port: int) -> None:
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ValueError(f"Rerun gRPC port must be 0..65535 (0: any free one), got {port!r}")
+        port = _free_port(bind) if port == 0 else port
+        if not _port_free(port, bind):
+            raise OSError(f"Rerun gRPC port {port} is already in use on {bind}")
         self._host = rr.RecordingStream(
             self.application_id, recording_id=recording_id("server", self.application_id),
             send_properties=False,
         )
-        self.url = self._host.serve_grpc(grpc_port=port, server_memory_limit=memory_limit)
-        self._addr = ("127.0.0.1", port)
+        server = rr.GrpcServerSink(bind_ip=bind, port=port, server_memory_limit=memory_limit)
+        self._host.set_sinks(server)
+        local = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind  # noqa: S104 - compared, not bound
+        self.url = server.uri.replace(f"//{bind}:", f"//{local}:") if bind != local else server.uri
+        self._addr = (local, port)
         print(f"Rerun gRPC server: {self.url}  (native viewer: rerun {self.url})", flush=True)
         if web:
             rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=self.url)
@@ -276,10 +285,7 @@ class RerunSink:
         if self.mode == "save":
             assert self.directory is not None
             ep.path = self.directory / f"{_safe_filename(name)}.rrd"
-            fd, tmp = tempfile.mkstemp(prefix=f".{ep.path.name}.", suffix=".tmp",
-                                       dir=self.directory)
-            os.close(fd)
-            ep.tmp = Path(tmp)
+            ep.tmp = atomic.temp_path(ep.path)
             _attach(rec, bp, path=ep.tmp)
         else:
             # Connecting can block for seconds if the server is going away; the stream buffers
@@ -339,12 +345,11 @@ class RerunSink:
         try:
             rec.disconnect()  # writes the file footer / flushes gRPC
             if tmp is not None and path is not None:
-                os.replace(tmp, path)
+                atomic.commit(tmp, path)
         except Exception as e:  # noqa: BLE001 - reported from the caller's thread
             self._failures.append(f"Rerun {self.mode} could not finish {path or 'a recording'}: "
                                   f"{e} (warned once)")
-            if tmp is not None:
-                tmp.unlink(missing_ok=True)
+            atomic.discard(tmp)
 
     def _report_failures(self) -> None:
         while self._failures:
@@ -362,8 +367,7 @@ class RerunSink:
             self._warn_once(key, f"Rerun {self.mode} failed for {what!r}: {e} (warned once)")
             ep = self._episodes.get(what)
             if ep is not None:
-                if ep.tmp is not None:
-                    ep.tmp.unlink(missing_ok=True)
+                atomic.discard(ep.tmp)
                 ep.rec, ep.path, ep.tmp = None, None, None
 
     def _warn_once(self, key: str, message: str) -> None:
@@ -885,17 +889,21 @@ def _reachable(host: str, port: int, timeout: float = 0.25) -> bool:
         return False
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def _family(host: str) -> socket.AddressFamily:
+    return socket.AF_INET6 if ":" in host else socket.AF_INET
+
+
+def _port_free(port: int, host: str = DEFAULT_BIND) -> bool:
+    with socket.socket(_family(host), socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
-            s.bind(("0.0.0.0", port))  # noqa: S104 - the server binds all interfaces too
+            s.bind((host, port))  # where the server will listen
             return True
         except OSError:
             return False
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
+def _free_port(host: str = DEFAULT_BIND) -> int:
+    with socket.socket(_family(host), socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
         return int(s.getsockname()[1])
