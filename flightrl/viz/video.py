@@ -4,7 +4,8 @@
 world ENU frame (m): the vehicle at its position with its attitude (quadrotor arms and rotor
 discs, or a helicopter's rotor disc and tail boom, plus the body x/y/z axes), the trail of the
 positions flown so far, the reference path and the current reference point, a drop line to the
-floor, and a line of text (time, position error). It takes plain arrays only: a position
+floor, and a line of text (time s, distance to the reference point m, tilt deg). It takes plain
+arrays only: a position
 (3,) in m, a quaternion (w, x, y, z) rotating body FLU into world ENU, and reference points
 (M, 3) in m. It is what ``FlightEnv(render_mode="rgb_array").render()`` returns, so
 ``gymnasium.wrappers.RecordVideo`` works on a FlightEnv unchanged (that wrapper needs
@@ -12,8 +13,10 @@ floor, and a line of text (time, position error). It takes plain arrays only: a 
 
 Speed: one matplotlib figure and its 3-D axes are made once; each frame updates the data of the
 existing artists and blits them over a cached background (axes, panes, ticks and the reference
-path), so a frame costs a few milliseconds. The background is redrawn only when the view box
-changes: a new reference path, or the vehicle leaving the box (the box grows to hold it).
+path), so a frame costs a few milliseconds (bench/render_frames.py). The background is redrawn
+only when the view box changes: a new reference path, or the vehicle leaving the box (the box
+grows to hold it). Text is the dearest artist: the text line is redrawn every `text_every`
+frames (default 10) and pasted back from a cached strip in between.
 
 `VideoWriter` / `write_video` write frames to ``.mp4`` (imageio with its bundled ffmpeg) or
 ``.gif`` (imageio with Pillow), without gymnasium or moviepy.
@@ -152,9 +155,10 @@ class FrameRenderer:
         self._text = self.fig.text(0.01, 0.99, "", fontsize=9, va="top", family="monospace")
         for art in self._dynamic() + [self._text]:
             art.set_animated(True)
-        self.text_every = 5  # the text line is refreshed every this many frames
+        self.text_every = 10  # the text line is redrawn every this many frames (5 Hz at 50 fps)
         self._text_strip = None  # the rendered text line (an Agg region), reused between refreshes
         self._n_frames = 0
+        self.n_backgrounds = 0  # full redraws of the background so far (the slow frames)
         self._bg = None
         self._ref_key: Any = None
         self._box: np.ndarray | None = None  # (2, 3): low and high corner, m
@@ -285,6 +289,7 @@ class FrameRenderer:
         ax.set_box_aspect(hi - lo, zoom=1.0)
         self.canvas.draw()  # animated artists are left out of the background
         self._bg = self.canvas.copy_from_bbox(self.fig.bbox)
+        self.n_backgrounds += 1
         self._text_strip = None
 
     def _scale(self) -> float:
@@ -312,12 +317,13 @@ class FrameRenderer:
 
     def _caption(self, pos: np.ndarray, rot: np.ndarray, ref_pos: np.ndarray | None,
                  t: float | None) -> str:
-        parts = [] if t is None else [f"t {t:5.1f} s"]
+        """Time (s), distance to the reference point (m), tilt (deg), vehicle enlargement."""
+        parts = [] if t is None else [f"t {t:.1f}s"]
         if ref_pos is not None:
             err = float(np.linalg.norm(pos - np.asarray(ref_pos, dtype=float).reshape(3)))
-            parts.append(f"pos err {err:.3f} m")
+            parts.append(f"err {err:.3f}m")
         tilt = float(np.degrees(np.arccos(np.clip(rot[2, 2], -1.0, 1.0))))
-        parts.append(f"tilt {tilt:4.1f} deg")
+        parts.append(f"tilt {tilt:.0f}\N{DEGREE SIGN}")
         scale = self._scale()
         if scale > 1.0:
             parts.append(f"vehicle x{scale:.0f}")
