@@ -198,3 +198,12 @@ def test_record_video_and_own_writer_write_readable_videos(tmp_path):
                 w.append(f)
         video = read_video(tmp_path / f"own{suffix}")
         assert video.shape[0] > 1 and video.shape[1:] == (120, 160, 3)
+
+
+def test_video_of_a_flight_log(made, tmp_path):
+    from flightrl.viz.video import video_of_log
+
+    path = video_of_log(made["flight"], tmp_path / "fly.gif", every=25, width=160, height=120)
+    video = read_video(path)
+    assert video.shape[0] > 1 and video.shape[1:] == (120, 160, 3)
+    assert not np.array_equal(video[0], video[-1])

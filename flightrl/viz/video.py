@@ -19,7 +19,8 @@ grows to hold it). Text is the dearest artist: the text line is redrawn every `t
 frames (default 10) and pasted back from a cached strip in between.
 
 `VideoWriter` / `write_video` write frames to ``.mp4`` (imageio with its bundled ffmpeg) or
-``.gif`` (imageio with Pillow), without gymnasium or moviepy.
+``.gif`` (imageio with Pillow), without gymnasium or moviepy; `video_of_log` makes a video of a
+saved flight log (no re-simulation).
 
 Needs the ``plot`` extra: ``pip install 'flightrl[plot]'``.
 """
@@ -151,7 +152,7 @@ class FrameRenderer:
         (self._body,) = ax.plot([], [], [], color="0.15", lw=1.6)
         self._axes = [ax.plot([], [], [], color=c, lw=2.0, label=f"body {n}")[0]
                       for c, n in (("tab:red", "x"), ("tab:green", "y"), ("tab:blue", "z"))]
-        ax.legend(loc="upper right", fontsize=7, framealpha=0.8, ncols=3)
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.8, ncols=2)
         self._text = self.fig.text(0.01, 0.99, "", fontsize=9, va="top", family="monospace")
         for art in self._dynamic() + [self._text]:
             art.set_animated(True)
@@ -286,7 +287,7 @@ class FrameRenderer:
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_zlim(lo[2], hi[2])
-        ax.set_box_aspect(hi - lo, zoom=1.0)
+        ax.set_box_aspect(hi - lo, zoom=0.95)
         self.canvas.draw()  # animated artists are left out of the background
         self._bg = self.canvas.copy_from_bbox(self.fig.bbox)
         self.n_backgrounds += 1
@@ -325,8 +326,8 @@ class FrameRenderer:
         tilt = float(np.degrees(np.arccos(np.clip(rot[2, 2], -1.0, 1.0))))
         parts.append(f"tilt {tilt:.0f}\N{DEGREE SIGN}")
         scale = self._scale()
-        if scale > 1.0:
-            parts.append(f"vehicle x{scale:.0f}")
+        if scale >= 1.05:
+            parts.append(f"vehicle x{scale:.1f}")
         return "  ".join(parts)
 
 
@@ -386,6 +387,35 @@ def write_video(frames_: Iterable[np.ndarray], path: str | os.PathLike, fps: flo
     with VideoWriter(path, fps) as w:
         for f in frames_:
             w.append(f)
+    return Path(path)
+
+
+def video_of_log(log: Any, path: str | os.PathLike, *, every: int = 1, width: int = 640,
+                 height: int = 480) -> Path:
+    """Write a flight log (`flightrl.flightlog.FlightLog` or a ``.npz`` path) as a video.
+
+    One frame per `every` logged steps, played in real time (fps = the log's agent rate /
+    `every`); the scene is `FrameRenderer`'s. Returns the path (.mp4 or .gif).
+    """
+    from flightrl import flightlog
+
+    if not isinstance(log, flightlog.FlightLog):
+        log = flightlog.load(log)
+    every = max(1, int(every))
+    n = log.n_steps
+    if n == 0:
+        raise ValueError("the flight log has no steps")
+    rate = float(log.agent_rate_hz) if log.agent_rate_hz else (
+        1.0 / float(np.median(np.diff(log.t))) if n > 1 else 50.0)
+    r = FrameRenderer(width, height, aircraft=log.aircraft or "quadrotor", vehicle=log.vehicle)
+    try:
+        with VideoWriter(path, fps=rate / every) as w:
+            for i in range(0, n, every):
+                w.append(r.frame(log.pos[i], log.quat[i], ref_path=log.ref_pos,
+                                 ref_pos=log.ref_pos[i], trail=log.pos[: i + 1],
+                                 t=float(log.t[i])))
+    finally:
+        r.close()
     return Path(path)
 
 
