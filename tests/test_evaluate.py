@@ -13,18 +13,14 @@ import numpy as np
 import pytest
 
 from flightrl import flightlog
+from flightrl.agents.networks import make_actor
+from flightrl.agents.policy_file import POLICY_FORMAT
 from flightrl.cli import main
-from flightrl.evaluation.evaluate import (
-    SCHEMA,
-    STANDARD_SUITE,
-    SuiteEntry,
-    evaluate,
-    format_summary,
-    load_actor,
-    parse_init,
-    run_suite,
-    summary_markdown,
-)
+from flightrl.envs import FlightEnv
+from flightrl.evaluation.agent import load_actor
+from flightrl.evaluation.report import SCHEMA, format_summary, summary_markdown
+from flightrl.evaluation.runner import evaluate, parse_init, run_suite
+from flightrl.evaluation.suites import STANDARD_SUITE, SuiteEntry
 from flightrl.manoeuvres import make, save_csv
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -194,18 +190,14 @@ def test_rerun_save_writes_one_rrd_per_episode(tmp_path):
 
 
 def test_load_actor_checks_the_observation_layout(tmp_path):
-    torch = pytest.importorskip("torch")
-    ddpg = pytest.importorskip("flightrl.agents.ddpg")
-    if not all(hasattr(ddpg, n) for n in ("load_policy", "make_actor", "POLICY_FORMAT")):
-        pytest.skip("flightrl.agents.ddpg has no policy files yet")
-    from flightrl.envs.flight_env import FlightEnv
+    import torch
 
     env = FlightEnv(manoeuvre="hover:duration=1")
     n_obs = env.observation_space.shape[0]
 
     def write(obs_dim: int, extra: dict) -> Path:
-        actor = ddpg.make_actor(obs_dim, 4, (8,), "relu")
-        payload = {"format": ddpg.POLICY_FORMAT, "extra": extra,
+        actor = make_actor(obs_dim, 4, (8,), "relu")
+        payload = {"format": POLICY_FORMAT, "extra": extra,
                    "spec": {"obs_dim": obs_dim, "act_dim": 4, "hidden": [8], "activation": "relu"},
                    "state_dict": actor.state_dict()}
         path = tmp_path / f"p{obs_dim}_{len(extra)}.pt"
@@ -228,7 +220,6 @@ def test_load_actor_checks_the_observation_layout(tmp_path):
 def test_cli_flies_a_policy_on_the_aircraft_it_was_trained_on(tmp_path, capsys):
     """No --aircraft: an rc-heli policy flies the rc-heli (its file says so), not the quadrotor."""
     from flightrl.agents.ddpg import DDPG, preset
-    from flightrl.envs import FlightEnv
 
     env = FlightEnv(aircraft="rc-heli")
     agent = DDPG(env.observation_space.shape[0], env.n_act, preset("td3"), seed=0)

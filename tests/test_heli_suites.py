@@ -10,20 +10,19 @@ import pytest
 
 from flightrl.cli import main
 from flightrl.control.heli import HeliController
-from flightrl.evaluation.evaluate import (
+from flightrl.evaluation.metrics import Track, episode_metrics
+from flightrl.evaluation.runner import evaluate
+from flightrl.evaluation.scoring import kind_of, metric_options
+from flightrl.evaluation.suites import (
     AH1S_SUITE,
     FT,
     RC_HELI_SUITE,
     SUITE_AIRCRAFT,
     SUITES,
-    evaluate,
-    kind_of,
-    metric_options,
     select_entries,
 )
 from flightrl.frames import quat_from_axis_angle, quat_to_rotmat
 from flightrl.manoeuvres import Hover, make
-from flightrl.evaluation.metrics import Track, episode_metrics
 
 QUIET = {"pos": 0.0, "att": 0.0, "vel": 0.0, "rates": 0.0}
 

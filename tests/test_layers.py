@@ -34,11 +34,7 @@ ROOT = Path(flightrl.__file__).resolve().parent
 
 # Edges still to remove (each one must still exist, so this list can only shrink).
 PENDING = {
-    "flightrl.evaluation.evaluate -> flightrl.training.discrete",
-    "flightrl.evaluation.evaluate -> flightrl.cli",
-    "flightrl.logs.replay -> flightrl.cli",
     "flightrl.training.offpolicy -> flightrl.cli",
-    "flightrl.evaluation.parallel -> flightrl.evaluation.evaluate",
     "flightrl.training.discrete -> flightrl.training.offpolicy",
 }
 

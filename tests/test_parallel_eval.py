@@ -60,13 +60,14 @@ def test_parallel_processes_equal_serial(serial, tmp_path):
 
 
 def test_single_manoeuvre_parallel_equals_serial(tmp_path):
-    from flightrl.evaluation.evaluate import _json_safe, evaluate
+    from flightrl.evaluation.report import json_safe
+    from flightrl.evaluation.runner import evaluate
 
     kw = dict(episodes=9, seed=7, init={"pos": 0.5})  # 2 workers: chunks of 2 seeds (and 1)
     a = evaluate("pid", "step:dx=1,hold=2", **kw)
     b = evaluate("pid", "step:dx=1,hold=2", workers=2, backend="processes", **kw)
     # As eval.json has them (NaN -> null: NaN != NaN in a dict comparison)
-    assert _numbers(_json_safe(b)) == _numbers(_json_safe(a)) and b["seeds"] == list(range(7, 16))
+    assert _numbers(json_safe(b)) == _numbers(json_safe(a)) and b["seeds"] == list(range(7, 16))
 
 
 @pytest.mark.parametrize("argv, message", [

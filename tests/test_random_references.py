@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from flightrl.envs.flight_env import FlightEnv
-from flightrl.evaluation.evaluate import evaluate
+from flightrl.evaluation.runner import evaluate
 from flightrl.manoeuvres import RandomCurve, RandomReferences, ReferenceDistribution, make
 from flightrl.sim.wind import make_wind
 

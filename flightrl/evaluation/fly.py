@@ -13,12 +13,12 @@ from flightrl.evaluation.metrics import episode_metrics, track
 
 def fly(aircraft: str = "quadrotor", manoeuvre: str = "hover", controller: str = "pid",
         wind: str = "calm", seed: int = 0, duration: float | None = None, rerun: str = "off",
-        out: str | Path = "logs/fly", port: int = 9876, web: bool = False,
+        out: str | Path = "logs/fly", port: int = 9876, bind: str | None = None, web: bool = False,
         rerun_url: str | None = None, quiet: bool = False, wait: bool = True) -> dict:
     """Fly one episode; save its flight log under `out/flights/`; return the metrics dict.
 
-    With ``rerun="serve"`` the recording is served until Ctrl-C after the URL is printed
-    (``wait=False``: stop serving at once, for tests)."""
+    With ``rerun="serve"`` the recording is served (on `bind`, default 127.0.0.1) until Ctrl-C
+    after the URL is printed (``wait=False``: stop serving at once, for tests)."""
     env = FlightEnv(aircraft=aircraft, manoeuvre=manoeuvre, wind=wind, episode_s=duration)
     ctl = make_controller(controller, env)
     log = rollout(env, ctl, seed=seed, controller=controller)
@@ -29,9 +29,10 @@ def fly(aircraft: str = "quadrotor", manoeuvre: str = "hover", controller: str =
     path = flightlog.save(log, out / "flights" / f"{name}.npz")
     sink = None
     if rerun != "off":
-        from flightrl.viz.rerun import RerunSink
+        from flightrl.viz.rerun import DEFAULT_BIND, RerunSink
 
-        sink = RerunSink(rerun, directory=out / "rerun", url=rerun_url, grpc_port=port, web=web)
+        sink = RerunSink(rerun, directory=out / "rerun", url=rerun_url, grpc_port=port,
+                         bind=bind or DEFAULT_BIND, web=web)
     try:
         rrd = sink.log_episode(log, name) if sink is not None else None
         if sink is not None:

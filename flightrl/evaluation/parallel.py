@@ -1,13 +1,9 @@
-"""Parallel evaluation: episodes spread over Ray workers, or over local processes without Ray.
+"""Running tasks in parallel: on Ray workers, or on local processes without Ray.
 
-`flightrl eval ... --workers N [--address ADDR] [--backend auto|ray|processes]` lands here
-(`evaluate_entries`). The unit of work is a chunk of consecutive seeds of one entry
-(`flightrl.evaluation.evaluate.fly_episodes`): a worker builds the env and the agent once per chunk, flies
-the episodes and scores them, and sends back the flight logs and metrics. The parent writes every
-file (flight logs, recordings, eval.json), so workers on other machines need no shared disk, and
-it aggregates the episodes in seed order. JSBSim episodes are bit-for-bit deterministic per seed
-and the policy runs with one torch thread in both cases, so the metrics are identical to the
-serial run's; only the timings (`wall_s`) differ.
+`run_tasks(fn, arg_lists, workers, backend, address)` runs ``fn(*args)`` for every args with at
+most `workers` at a time and yields (index, result) as they complete; a task's exception is
+raised in the caller as its own type. `flightrl eval --workers N` spreads its episodes with it
+(`flightrl.evaluation.runner`), and `flightrl.training.sweep` shares `start_ray` / `quiet_ray`.
 
 Backends:
 - "ray": Ray tasks (`pip install "flightrl[ray]"`). Without `address` it starts a local Ray
@@ -16,25 +12,20 @@ Backends:
   started in this process (`ray.init`) is used as it is.
 - "processes": a local process pool (forkserver, or spawn where fork is unavailable).
 - "auto" (default): "ray" when Ray is installed, else "processes".
-
-`start_ray` and `quiet_ray` are shared with `flightrl.training.sweep`.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import logging
-import math
 import multiprocessing
 import os
-import pickle
-import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from pathlib import Path
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 RAY_EXTRA = 'the "ray" extra is not installed: pip install "flightrl[ray]"'
+BACKENDS = ("auto", "ray", "processes")
 
 
 def ray_installed() -> bool:
@@ -115,8 +106,8 @@ def ray_cpus() -> int:
 
 
 def resolve_backend(backend: str, address: str | None) -> str:
-    if backend not in ("auto", "ray", "processes"):
-        raise ValueError(f"backend must be one of auto, ray, processes; got {backend!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
     if backend == "auto":
         backend = "ray" if (address or ray_installed()) else "processes"
     if backend == "ray" and not ray_installed():
@@ -126,36 +117,23 @@ def resolve_backend(backend: str, address: str | None) -> str:
     return backend
 
 
-# --------------------------------------------------------------------------------- workers
-def _fly_task(agent, entry, seeds, aircraft, env_overrides, lead_in_s, init):
-    """One chunk of episodes in a worker, with one torch thread (as the serial run)."""
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    from flightrl.evaluation.evaluate import fly_episodes
-
-    return fly_episodes(agent, entry, seeds, aircraft, env_overrides, lead_in_s, init)
-
-
-def _process_context():
+def _process_context(preload: Sequence[str]):
     methods = multiprocessing.get_all_start_methods()
     if "forkserver" in methods:
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["flightrl.evaluation.evaluate", "flightrl.evaluation.parallel"])
+        ctx.set_forkserver_preload(["flightrl.evaluation.parallel", *preload])
         return ctx
     return multiprocessing.get_context("spawn")
 
 
-def run_tasks(fn: Callable, arg_lists: Sequence[tuple], workers: int, backend: str = "auto",
-              address: str | None = None) -> Iterator[tuple[int, Any]]:
+def run_tasks(fn: Callable, arg_lists: Iterable[tuple], workers: int, backend: str = "auto",
+              address: str | None = None, preload: Sequence[str] = ()) -> Iterator[tuple[int, Any]]:
     """Run fn(*args) for every args in `arg_lists` with at most `workers` at a time; yield
-    (index, result) in completion order. A task's exception is raised here, as its own type."""
+    (index, result) in completion order. A task's exception is raised here, as its own type.
+    `preload`: modules a forkserver imports once for all its workers (the one defining `fn`)."""
     backend = resolve_backend(backend, address)
     if backend == "processes":
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=_process_context()) as pool:
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=_process_context(preload)) as pool:
             futures = {pool.submit(fn, *args): i for i, args in enumerate(arg_lists)}
             try:
                 for fut in cf.as_completed(futures):
@@ -169,7 +147,7 @@ def run_tasks(fn: Callable, arg_lists: Sequence[tuple], workers: int, backend: s
     owned = start_ray(address, num_cpus=None if address else workers)
     remote = ray.remote(num_cpus=1, max_retries=1)(fn)
     pending: dict[Any, int] = {}
-    todo = list(enumerate(arg_lists))[::-1]
+    todo = list(enumerate(arg_lists))[::-1]  # (the caller bounds the number of tasks)
     try:
         while todo or pending:
             while todo and len(pending) < workers:
@@ -191,56 +169,3 @@ def run_tasks(fn: Callable, arg_lists: Sequence[tuple], workers: int, backend: s
             ray.cancel(ref, force=True)
         if owned:
             ray.shutdown()
-
-
-# ------------------------------------------------------------------------------ evaluation
-def _chunks(seeds: list[int], size: int) -> list[list[int]]:
-    return [seeds[i:i + size] for i in range(0, len(seeds), size)]
-
-
-def evaluate_entries(agent, entries: Sequence, episodes: int, seed: int, aircraft: str,
-                     env_overrides: Mapping[str, Any], lead_in_s: float, init: dict[str, float],
-                     out_dir: Path | None, sink: Any, progress: Any, agent_info: dict, *,
-                     workers: int, address: str | None = None,
-                     backend: str = "auto") -> dict[str, dict]:
-    """The records of `entries` (as `flightrl.evaluation.evaluate._evaluate_entry` makes them, one by one)
-    with their episodes spread over `workers`. Returns {entry id: record} in entry order."""
-    from flightrl.evaluation import evaluate as ev
-
-    backend = resolve_backend(backend, address)
-    if backend == "processes":
-        try:
-            pickle.dumps(agent)
-        except Exception as e:
-            raise ValueError(f"cannot send the agent {agent!r} to worker processes ({e}): pass a "
-                             "policy file, a controller name or a module-level factory") from None
-    # Set up the first entry here, so that a bad policy or option fails with its own message
-    # before anything is sent out (and the agent's name is known).
-    env, _, info, *_ = ev._entry_setup(agent, entries[0], aircraft, env_overrides, lead_in_s, init)
-    env.close()
-    agent_info.update(info)
-    total = episodes * len(entries)
-    size = max(1, min(episodes, math.ceil(total / (4 * workers))))
-    tasks = [(e, chunk) for e in entries for chunk in _chunks([seed + i for i in range(episodes)], size)]
-    records: dict[str, dict] = {}
-    eps: dict[str, dict[int, dict]] = {e.id: {} for e in entries}
-    busy: dict[str, float] = {e.id: 0.0 for e in entries}
-    if progress is not None:
-        progress.start()
-    args = [(agent, e, chunk, aircraft, dict(env_overrides), lead_in_s, dict(init)) for e, chunk in tasks]
-    for i, (record, _info, flown) in run_tasks(_fly_task, args, workers, backend, address):
-        entry = tasks[i][0]
-        records.setdefault(entry.id, record)
-        for s, log, m, wall in flown:
-            t0 = time.perf_counter() - wall  # wall_s: flying in the worker + writing here
-            eps[entry.id][s] = ev._save_episode(log, m, entry.id, s, out_dir, sink, t0)
-            busy[entry.id] += time.perf_counter() - t0
-            if progress is not None:
-                progress.step(entry.id)
-    out = {}
-    for e in entries:
-        rec = records[e.id]
-        rec["seeds"] = [seed + i for i in range(episodes)]
-        # wall_s of an entry: its episodes' times summed over the workers (they overlap in time)
-        out[e.id] = ev._finish_record(rec, [eps[e.id][s] for s in rec["seeds"]], busy[e.id])
-    return out

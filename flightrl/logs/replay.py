@@ -1,12 +1,14 @@
 """`flightrl replay`: view logged flights in Rerun, re-simulate them, reuse them for training.
 
     flightrl replay FLIGHT.npz|DIR [--rerun save|serve|connect|off] [--rerun-url URL] [--port P]
-                    [--web] [--out DIR] [--resimulate] [--speed X]
+                    [--bind ADDR] [--web] [--out DIR] [--force] [--resimulate] [--speed X]
 
 Viewing: a flight log goes to Rerun through `RerunSink.log_episode`, so a replay has the same
 entities and layout as a live recording. ``save`` (the default) writes ``<out>/rerun/<name>.rrd``
-(out: the flight's run directory when the log sits in ``<run>/flights/``, else ``logs/replay``).
-``serve`` hosts a gRPC server, prints its URL and keeps serving until Ctrl-C; with ``--speed X``
+(out: the flight's run directory when the log sits in ``<run>/flights/``, else ``logs/replay``);
+an existing recording is not overwritten without ``--force``. ``serve`` hosts a gRPC server
+(on 127.0.0.1 unless ``--bind`` says otherwise), prints its URL and keeps serving until Ctrl-C;
+with ``--speed X``
 the flight is streamed in chunks paced at X times real time, without it is sent at once.
 ``connect`` streams to a running viewer. A directory replays every ``*.npz`` in it (or in its
 ``flights/``), sorted by name, one recording per flight, and prints a summary table. A ``.rrd``
@@ -28,7 +30,6 @@ flight was flown with; only the aircraft (the action meaning) must be the same.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import glob
 import os
@@ -251,15 +252,18 @@ def serve_until_interrupt(sink: Any, wait: bool = True, poll_s: float = 0.2) -> 
 
 def replay(path: str | os.PathLike, rerun: str = "save", out: str | os.PathLike | None = None,
            resimulate: bool = False, speed: float | None = None, wait: bool = True, *,
-           rerun_url: str | None = None, port: int = 9876, web: bool = False,
-           tolerance: float = TOLERANCE, quiet: bool = False) -> list[dict]:
+           rerun_url: str | None = None, port: int = 9876, bind: str | None = None,
+           web: bool = False, tolerance: float = TOLERANCE, quiet: bool = False,
+           force: bool = False) -> list[dict]:
     """Replay one flight log or a directory of them (see the module docstring).
 
     Returns one dict per flight: ``name``, ``path``, ``steps``, ``return``, ``reason``,
     ``success``, ``rrd`` (save mode), and with `resimulate` ``resim`` (see `resimulate`).
-    All logs are loaded before anything is sent, so a corrupt one fails early (ValueError).
+    All logs are loaded before anything is sent, so a corrupt one fails early (ValueError);
+    in save mode, FileExistsError before anything is written if a recording exists already
+    and not `force`.
     """
-    from flightrl.viz.rerun import RerunSink
+    from flightrl.viz.rerun import DEFAULT_BIND, RerunSink
 
     path = Path(path)
     files = flight_files(path)
@@ -267,8 +271,10 @@ def replay(path: str | os.PathLike, rerun: str = "save", out: str | os.PathLike 
     rows: list[dict] = []
     out_dir = Path(out) if out is not None else default_out(path)
     sink = RerunSink(rerun, directory=out_dir / "rerun" if rerun == "save" else None,
-                     url=rerun_url, grpc_port=port, web=web)
+                     url=rerun_url, grpc_port=port, bind=bind or DEFAULT_BIND, web=web)
     try:
+        if not force:
+            _refuse_overwrite([sink.recording_path(f.stem) for f, _ in logs])
         for f, log in logs:
             name = f.stem
             row = {"name": name, "path": str(f), "steps": log.n_steps,
@@ -286,6 +292,14 @@ def replay(path: str | os.PathLike, rerun: str = "save", out: str | os.PathLike 
     if not quiet:
         print(summary_table(rows))
     return rows
+
+
+def _refuse_overwrite(paths: Sequence[Path | None]) -> None:
+    existing = [p for p in paths if p is not None and p.exists()]
+    if existing:
+        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
+        raise FileExistsError(f"{existing[0]}: a recording of this name exists already{more}; "
+                              "pass --force to overwrite it, or --out DIR to write elsewhere")
 
 
 def summary_table(rows: list[dict]) -> str:
@@ -402,25 +416,7 @@ def prefill_buffer(buffer: Any, flights_dir_or_files: str | os.PathLike | Iterab
     return total
 
 
-# ---------------------------------------------------------------------------------- CLI
-def register_cli(sub: Any) -> None:
-    p = sub.add_parser("replay", help="view a logged flight in Rerun, optionally re-simulate it",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("path", metavar="FLIGHT.npz|DIR",
-                   help="a flight log or a directory of them (a .rrd file: print its contents)")
-    from flightrl.cli import add_rerun_args
-
-    add_rerun_args(p, default="save")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="output directory (recordings in DIR/rerun; default: the flight's run "
-                        "directory or logs/replay)")
-    p.add_argument("--resimulate", action="store_true",
-                   help="re-run the logged actions through JSBSim and report the state divergence")
-    p.add_argument("--speed", type=float, default=None, metavar="X",
-                   help="with serve/connect, stream at X times real time (default: all at once)")
-    p.set_defaults(func=_cmd_replay)
-
-
+# --------------------------------------------------------------------------- recordings
 def describe_rrd(path: str | os.PathLike) -> str:
     """Text summary of a .rrd recording: ids, blueprint views, rows per entity. ValueError
     naming the file if it is not a readable .rrd."""
@@ -435,27 +431,6 @@ def describe_rrd(path: str | os.PathLike) -> str:
     lines += [f"  {e:{width}s}  {n:>7d} rows" if n else f"  {e:{width}s}   static" for e, n in
               rows.items()]
     return "\n".join(lines)
-
-
-def _cmd_replay(args: argparse.Namespace) -> int:
-    if str(args.path).endswith(".rrd"):  # a recording, not a flight log: describe it
-        if args.rerun in ("serve", "connect") or args.resimulate:
-            raise ValueError(f"{args.path}: a .rrd recording can only be described here; open "
-                             f"it with `rerun {args.path}`, or replay its flight log (.npz)")
-        print(describe_rrd(args.path))
-        return 0
-    rows = replay(args.path, rerun=args.rerun, out=args.out, resimulate=args.resimulate,
-                  speed=args.speed, rerun_url=args.rerun_url, port=args.port, web=args.web)
-    bad = [r for r in rows if "resim" in r and not r["resim"]["ok"]]
-    if bad:
-        msg = divergence_message(bad[0]["name"], bad[0]["resim"])
-        more = f" (and {len(bad) - 1} more flights)" if len(bad) > 1 else ""
-        raise ValueError(msg + more)
-    if args.resimulate and rows:
-        worst = max(r["resim"]["max_divergence"] for r in rows)
-        print(f"re-simulation faithful: max state divergence {worst:.3g} "
-              f"(tolerance {TOLERANCE:.0e}) over {len(rows)} flight(s)")
-    return 0
 
 
 __all__ = ["TOLERANCE", "describe_rrd", "env_config_from_log", "flight_files", "flight_transitions", "head",

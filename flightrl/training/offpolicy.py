@@ -415,7 +415,7 @@ class Trainer:
     def _evaluate(self, step: int, actor: torch.nn.Module) -> dict:
         """Deterministic episodes of `actor` with fixed seeds, by the `flightrl eval` protocol
         (2 s hover lead-in left out of the metrics), from the training env's full offsets."""
-        from flightrl.evaluation.evaluate import evaluate
+        from flightrl.evaluation.runner import evaluate
 
         t, e = self.cfg.train, self.cfg.env
 

@@ -178,6 +178,12 @@ class RerunSink:
     def enabled(self) -> bool:
         return self.mode != "off"
 
+    def recording_path(self, name: str) -> Path | None:
+        """Where ``save`` mode writes episode `name` (None in the other modes)."""
+        if self.mode != "save" or self.directory is None:
+            return None
+        return self.directory / f"{_safe_filename(name)}.rrd"
+
     @property
     def live(self) -> bool:
         """True when a viewer may watch while episodes run (serve / connect)."""
@@ -283,8 +289,7 @@ class RerunSink:
         rec.set_log_time_enabled(False)
         bp = blueprint(log)
         if self.mode == "save":
-            assert self.directory is not None
-            ep.path = self.directory / f"{_safe_filename(name)}.rrd"
+            ep.path = self.recording_path(name)
             ep.tmp = atomic.temp_path(ep.path)
             _attach(rec, bp, path=ep.tmp)
         else:

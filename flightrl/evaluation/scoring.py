@@ -1,0 +1,87 @@
+"""Scoring one evaluation episode: the metric kind of a reference, its metric options, and the
+metrics of a flight log (`flightrl.evaluation.metrics`) without the hover lead-in.
+
+Times in the options are on the episode clock (the lead-in included), as the flight log's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from flightrl.evaluation.metrics import episode_metrics, track
+from flightrl.flightlog import FlightLog
+from flightrl.manoeuvres import Flip, InvertedHover, Reference, Step
+from flightrl.sim.wind import make_wind
+
+
+def kind_of(ref: Reference) -> str:
+    """Metric kind of a reference: "step", "flip" (flips and rolls), "inverted" (inverted
+    hover: success needs the hold flown upside down) or "tracking"."""
+    if isinstance(ref, Flip):
+        return "flip"
+    if isinstance(ref, InvertedHover):
+        return "inverted"
+    if isinstance(ref, Step):
+        return "step"
+    return "tracking"
+
+
+def _step_axis(ref: Step) -> str:
+    d = {"x": ref.dx, "y": ref.dy, "z": ref.dz}
+    axis = max(d, key=lambda k: abs(d[k]))
+    return axis if abs(d[axis]) > 0 or not ref.dyaw else "yaw"
+
+
+def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
+                   extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """`episode_metrics` opts for a reference (times in s of the episode clock): the step time
+    and axis, the flip window, the first gust's start; then `extra` on top."""
+    o: dict[str, Any] = {}
+    if kind == "step" and isinstance(ref, Step):
+        o.update(axis=_step_axis(ref), t_step=lead_in_s + float(ref.at))
+    elif kind == "flip" and isinstance(ref, Flip):
+        o.update(t_start=lead_in_s + float(ref.hold),
+                 t_end=lead_in_s + float(ref.hold) + int(ref.n) * float(ref.flip_time))
+    elif kind == "inverted" and isinstance(ref, InvertedHover):
+        t_in = lead_in_s + float(ref.hold) + float(ref.roll_time)  # rolled over: the hold starts
+        o.update(t_start=t_in, t_end=t_in + float(ref.inverted_time))
+    events = make_wind(wind).events
+    if events and events[0].t_start < lead_in_s + ref.duration:
+        o["event_t"] = float(events[0].t_start)  # the env applies wind on the episode clock
+    o.update(extra or {})
+    if kind in ("flip", "inverted") and ("t_start" not in o or "t_end" not in o):
+        what = "flip/roll" if kind == "flip" else "inverted hover"
+        raise ValueError(f"kind {kind!r} needs the {kind} window: {ref.spec!r} is not a {what}, "
+                         "give options t_start and t_end (s)")
+    return o
+
+
+def crash_metrics(log: FlightLog) -> dict[str, float | str]:
+    """The metrics of an episode with nothing to measure (its state was not finite from the
+    first scored sample on, e.g. a blow-up at the first step): a failed crash."""
+    t = np.asarray(log.t, float)
+    duration = float(t[-1] - t[0]) if t.size and math.isfinite(t[-1] - t[0]) else 0.0
+    return {"duration_s": duration, "crashed": 1.0, "success": 0.0, "reason": log.reason or "nan"}
+
+
+def score_episode(log: FlightLog, lead_in_s: float, kind: str,
+                  opts: Mapping[str, Any]) -> dict[str, float | str]:
+    """Metrics without the lead-in. An episode that crashed before the step / flip / gust it is
+    scored on gets the tracking metrics of what it flew and success 0; one whose state was not
+    finite at its first scored sample gets `crash_metrics`."""
+    tr = track(log, lead_in_s if float(log.t[-1]) >= lead_in_s else 0.0)
+    if tr.crashed and not np.all(np.isfinite(tr.pos[0])):
+        return crash_metrics(log)
+    try:
+        return episode_metrics(tr, kind, **opts)
+    except ValueError:
+        if not tr.crashed:
+            raise
+        keep = {k: v for k, v in opts.items() if k in ("success_threshold", "sat_level")}
+        m = episode_metrics(tr, "tracking", **keep)
+        m["success"] = 0.0
+        return m
