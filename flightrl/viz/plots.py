@@ -634,7 +634,8 @@ def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike) -> list[Pat
 # -------------------------------------------------------------------------------- dispatch
 def kind_of(path: str | os.PathLike) -> str:
     """What `path` is: "flight" (a .npz), "eval" (eval.json), "run" (metrics.jsonl) or
-    "flights" (a directory with .npz files); PlotError otherwise."""
+    "flights" (a directory with .npz files, or with a ``flights/`` folder of them); PlotError
+    otherwise."""
     p = Path(path)
     if p.is_file() and p.suffix == ".npz":
         return "flight"
@@ -643,7 +644,7 @@ def kind_of(path: str | os.PathLike) -> str:
             return "eval"
         if (p / "metrics.jsonl").is_file():
             return "run"
-        if any(p.glob("*.npz")):
+        if any(p.glob("*.npz")) or any((p / "flights").glob("*.npz")):
             return "flights"
     if not p.exists():
         raise PlotError(f"{path}: no such file or directory")
@@ -674,7 +675,7 @@ def plot_path(path: str | os.PathLike, out: str | os.PathLike | None = None,
         return [plot_flight(p, out_dir / f"{p.stem}.png")], notes
     out_dir = Path(out) if out is not None else p / "plots"
     if kind == "flights":
-        logs = sorted(p.glob("*.npz"))
+        logs = sorted(p.glob("*.npz")) or sorted((p / "flights").glob("*.npz"))
         if len(logs) > limit:
             notes.append(f"plotted the first {limit} of {len(logs)} flight logs by name "
                          f"(--limit N for more)")
