@@ -16,6 +16,8 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
     pos_integral   3     (only with `pos_integral` > 0) R^T I, where I is the world-frame
                          integral of p - p_ref over the episode, m s, each axis clipped to
                          +-pos_integral: what lets a policy remove a steady offset
+    pos_fine       3     (only with `fine_scale` > 0) tanh(pos_error / fine_scale): the position
+                         error magnified near zero, saturating past a few fine_scale
 
 `env.obs_layout` lists (name, start, end) of each block; with the default K = 5 and a quadrotor
 the observation has 43 elements.
@@ -133,6 +135,8 @@ class EnvConfig:
     # Observe the integral of the position error (m s), each world axis clipped to +- this
     # bound (anti-windup); 0 = off. Integral action removes a steady offset.
     pos_integral: float = 0.0
+    # Observe tanh(pos_error / fine_scale) too (m; 0 = off): centimetre errors as large inputs.
+    fine_scale: float = 0.0
     origin_agl: float | None = None  # m, start point above the ground; None = the aircraft's
     max_pos_error: float = 3.0  # m, beyond this the episode is terminated
     action_scale: float = 1.0  # fraction of each control's range on either side of hover
@@ -144,7 +148,8 @@ class EnvConfig:
     init: InitRanges = field(default_factory=InitRanges)
 
     def validate(self) -> None:
-        for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale", "pos_integral"):
+        for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale", "pos_integral",
+                    "fine_scale"):
             v = getattr(self, key)
             if v is not None and not math.isfinite(v):
                 raise ValueError(f"{key} must be finite, got {v}")
@@ -173,6 +178,8 @@ class EnvConfig:
             raise ValueError(f"lead_in_s must be >= 0, got {self.lead_in_s}")
         if not 0.0 <= self.random_start < 1.0:
             raise ValueError(f"random_start must be in [0, 1), got {self.random_start}")
+        if not 0.0 <= self.fine_scale <= 10.0:
+            raise ValueError(f"fine_scale must be in [0, 10] m (0 = off), got {self.fine_scale}")
         if not 0.0 <= self.pos_integral <= 100.0:
             raise ValueError(f"pos_integral must be in [0, 100] m s (0 = off), got {self.pos_integral}")
         if not 0.0 < self.action_scale <= 1.0:
@@ -263,7 +270,7 @@ class FlightEnv(gym.Env):
         n_obs = self.obs_layout[-1][2]
         bound = np.full(n_obs, OBS_BOUND, np.float32)
         for name, i0, i1 in self.obs_layout:
-            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead"):
+            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead", "pos_fine"):
                 bound[i0:i1] = 1.0
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
@@ -297,6 +304,8 @@ class FlightEnv(gym.Env):
             sizes.append(("att_lookahead", 6 * self.config.lookahead))
         if self.config.pos_integral > 0:
             sizes.append(("pos_integral", 3))
+        if self.config.fine_scale > 0:
+            sizes.append(("pos_fine", 3))
         out, i = [], 0
         for name, n in sizes:
             out.append((name, i, i + n))
@@ -481,6 +490,9 @@ class FlightEnv(gym.Env):
             o += ahead[:, :, :2].transpose(0, 2, 1).ravel().tolist()
         if self.config.pos_integral > 0:
             o += self._integrate(p0 - s[0], p1 - s[1], p2 - s[2], rot)
+        if self.config.fine_scale > 0:
+            k = 1.0 / self.config.fine_scale
+            o += (math.tanh(e0 * k), math.tanh(e1 * k), math.tanh(e2 * k))
         obs = np.array(o, np.float32)
         if max(o) > OBS_BOUND or min(o) < -OBS_BOUND:  # rare (a crash): skip two numpy calls
             np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)

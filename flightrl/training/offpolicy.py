@@ -145,7 +145,7 @@ def policy_env_settings(env: EnvConfig) -> dict:
     """The env settings a policy's inputs and outputs depend on; stored in policy files so
     `flightrl eval --policy` builds the same interface."""
     keys = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "lookahead_att", "action_scale",
-            "max_pos_error", "pos_integral")
+            "max_pos_error", "pos_integral", "fine_scale")
     return {k: getattr(env, k) for k in keys}
 
 
