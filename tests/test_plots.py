@@ -207,3 +207,17 @@ def test_video_of_a_flight_log(made, tmp_path):
     video = read_video(path)
     assert video.shape[0] > 1 and video.shape[1:] == (120, 160, 3)
     assert not np.array_equal(video[0], video[-1])
+
+
+def test_fly_video_and_eval_plot_hint(tmp_path, capsys):
+    video = tmp_path / "hover.gif"
+    assert main(["fly", "--manoeuvre", "hover:duration=0.5", "--out", str(tmp_path / "fly"),
+                 "--video", str(video)]) == 0
+    assert f"video: {video}" in capsys.readouterr().out
+    assert read_video(video).shape[0] > 1
+    assert main(["fly", "--out", str(tmp_path / "fly"), "--video", str(tmp_path / "x.avi")]) == 2
+    assert "must be .mp4 or .gif" in capsys.readouterr().err
+    out = tmp_path / "ev"
+    assert main(["eval", "--controller", "pid", "--manoeuvre", "hover:duration=0.5",
+                 "--episodes", "1", "--out", str(out)]) == 0
+    assert f"flightrl plot {out}" in capsys.readouterr().out

@@ -155,6 +155,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print(format_summary(result))
     print(f"\n{sum(len(r.get('episodes', ())) for r in result['manoeuvres'].values())} episodes "
           f"in {result['wall_s']:.1f} s; results: {out / 'eval.json'}, flight logs: {out / 'flights'}")
+    print(f"figures: flightrl plot {out}")
     return 0
 
 

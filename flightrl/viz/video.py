@@ -390,23 +390,26 @@ def write_video(frames_: Iterable[np.ndarray], path: str | os.PathLike, fps: flo
     return Path(path)
 
 
-def video_of_log(log: Any, path: str | os.PathLike, *, every: int = 1, width: int = 640,
-                 height: int = 480) -> Path:
+def video_of_log(log: Any, path: str | os.PathLike, *, every: int = 1, fps: float | None = None,
+                 width: int = 640, height: int = 480) -> Path:
     """Write a flight log (`flightrl.flightlog.FlightLog` or a ``.npz`` path) as a video.
 
-    One frame per `every` logged steps, played in real time (fps = the log's agent rate /
-    `every`); the scene is `FrameRenderer`'s. Returns the path (.mp4 or .gif).
+    One frame per `every` logged steps (or, with `fps`, the step stride nearest that frame
+    rate), played in real time (frame rate = the log's agent rate / the stride); the scene is
+    `FrameRenderer`'s. Returns the path (.mp4 or .gif).
     """
     from flightrl import flightlog
 
     if not isinstance(log, flightlog.FlightLog):
         log = flightlog.load(log)
-    every = max(1, int(every))
     n = log.n_steps
     if n == 0:
         raise ValueError("the flight log has no steps")
     rate = float(log.agent_rate_hz) if log.agent_rate_hz else (
         1.0 / float(np.median(np.diff(log.t))) if n > 1 else 50.0)
+    if fps is not None:
+        every = round(rate / fps) if fps > 0 else 1
+    every = max(1, int(every))
     r = FrameRenderer(width, height, aircraft=log.aircraft or "quadrotor", vehicle=log.vehicle)
     try:
         with VideoWriter(path, fps=rate / every) as w:
