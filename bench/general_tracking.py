@@ -160,8 +160,8 @@ def within(ref: Generated, env: Envelope = ENVELOPE) -> bool:
                                                   "yaw_rate"))
 
 
-def _zeros(t: np.ndarray, k: int = 3) -> np.ndarray:
-    return np.zeros((len(t), k)) if k > 1 else np.zeros(len(t))
+def _zeros(t: np.ndarray) -> np.ndarray:
+    return np.zeros((len(t), 3))
 
 
 def _rot_z(angle: float) -> np.ndarray:
@@ -237,12 +237,11 @@ def _spiral_path(r0: float, r1: float, total: float, climb: float, mirror: bool)
     return path
 
 
-def _cruise_rate(path: PathFn, total: float, speed: float, ramp: float, heading: str,
-                 env: Envelope) -> float:
+def _cruise_rate(path: PathFn, total: float, speed: float, heading: str, env: Envelope) -> float:
     """The phase rate that flies `path` at `speed` (peak), capped by the envelope (with margin
-    for the ramps)."""
+    for the ramps; `_warped_reference` checks the result)."""
     th = np.linspace(0.0, total, 2000)
-    q0, q1, q2, _ = path(th)
+    _, q1, q2, _ = path(th)
     v1 = np.linalg.norm(q1, axis=1).max()
     a2 = np.linalg.norm(q2, axis=1).max()
     w = min(speed, 0.95 * env.speed) / max(v1, 1e-9)
@@ -261,7 +260,7 @@ def _warped_reference(name: str, path: PathFn, total: float, speed: float, ramp:
                       env: Envelope) -> Generated | None:
     """The warped curve at the highest phase rate <= the cruise rate that fits the envelope,
     with 1 s of hover at the end; None if none does."""
-    w = _cruise_rate(path, total, speed, ramp, heading, env)
+    w = _cruise_rate(path, total, speed, heading, env)
     for _ in range(20):
         profile = PhaseProfile(total, w, ramp)
         ref = Generated(name, profile.end + 1.0, _warp(path, profile, heading, yaw0, rot), info)
@@ -724,6 +723,8 @@ def write_report(out: Path, meta: dict, rows: list[dict], families: Sequence[str
         f"{SET_BASE[meta['set']]} + family offset + k",
         f"- envelope of the generated references: {meta['envelope_text']}; all start and end "
         "at rest",
+        "- test set: this benchmark (reference seeds 900000+); checkpoint selection uses "
+        "`--set validation` (950000+, no suite family), never the test set",
         "- success: not crashed and mean position error < 0.6 m (the suite entries' own options);"
         " RMSE: mean over the episodes of the 3-D position RMSE after the 2 s lead-in "
         "(a crashed episode counts what it flew); ratio = policy RMSE / PID RMSE per reference",
@@ -755,6 +756,17 @@ def write_report(out: Path, meta: dict, rows: list[dict], families: Sequence[str
     if gen and len(fams) > 1:
         lines.append(srow("**generated (all but suite)**", family_summary(gen)))
     lines.append(srow("**all**", overall))
+    if "suite" in summaries and "policy" in summaries["suite"]:
+        w = summaries["suite"]["policy"]
+        lines += ["", f"Issue 4, bar 5 (policy success >= 80 % of the suite's position-defined "
+                  f"episodes): {w['success']}/{w['n']} ({100 * w['rate']:.0f} %), "
+                  f"{'met' if w['rate'] >= 0.8 else 'not met'}."]
+    hover = next((r for r in rows if r["id"] == "Q0" and r.get("ratio") is not None), None)
+    if hover:
+        lines += ["", f"Note: the hover RMSE (Q0, calm) is {hover['policy']['rmse']:.3f} m for the "
+                  f"policy and {hover['pid']['rmse']:.3f} m for the PID: the policy's steady "
+                  "offset is a floor under all its RMSEs, so references that the PID flies to "
+                  "a few mm (the yaw families) give ratios in the tens to hundreds."]
     if png:
         lines += ["", f"![RMSE ratio per family]({Path(meta['out']).name}.png)"]
     ms = [r for r in rows if r["family"] == "minsnap" and r.get("ratio") is not None]
@@ -789,12 +801,37 @@ def write_report(out: Path, meta: dict, rows: list[dict], families: Sequence[str
         "command", "policy", "baseline", "set", "episodes", "seed", "wind", "wall_s")},
         "envelope": dataclasses.asdict(ENVELOPE), "families": summaries, "overall": overall,
         "references": rows}
-    # One reference per line: small and diffable.
-    body = ",\n".join(json.dumps(r, separators=(",", ":")) for r in rows)
-    head = json.dumps({k: v for k, v in summary.items() if k != "references"}, indent=1)
-    atomic.write_bytes(out.with_suffix(".json"),
-                       (head[:-2] + ',\n "references": [\n' + body + "\n ]\n}\n").encode())
+    atomic.write_bytes(out.with_suffix(".json"), _json_text(summary).encode())
     return text
+
+
+def _json_text(summary: dict) -> str:
+    """The summary as JSON with one family and one reference per line (small, diffable)."""
+
+    def one(v) -> str:
+        return json.dumps(v, separators=(",", ":"))
+
+    parts = []
+    for k, v in summary.items():
+        if k == "families":
+            inner = ",\n".join(f"  {json.dumps(f)}: {one(x)}" for f, x in v.items())
+            parts.append(f' "families": {{\n{inner}\n }}')
+        elif k == "references":
+            inner = ",\n".join(f"  {one(_compact(r))}" for r in v)
+            parts.append(f' "references": [\n{inner}\n ]')
+        else:
+            parts.append(f" {json.dumps(k)}: {one(v)}")
+    return "{\n" + ",\n".join(parts) + "\n}\n"
+
+
+def _compact(row: dict) -> dict:
+    """A per-reference row for the JSON file: no zero crash counts or empty reasons."""
+    out = dict(row)
+    for who in ("policy", "pid"):
+        if who in out:
+            out[who] = {k: v for k, v in out[who].items()
+                        if not (k == "crashes" or (k == "reasons" and not v))}
+    return out
 
 
 def _envelope_text(e: Envelope) -> str:
@@ -843,6 +880,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--work", default="logs/general_tracking",
                    help="CSV files and eval.json (default logs/general_tracking)")
     p.add_argument("--flights", action="store_true", help="also keep every flight log")
+    p.add_argument("--report-only", action="store_true",
+                   help="fly nothing: rewrite the report from the eval.json files in --work "
+                        "(give the options of the run that wrote them)")
     args = p.parse_args(argv)
     if args.per_family < 1 or args.episodes < 1:
         raise SystemExit("--per-family and --episodes must be >= 1")
@@ -860,6 +900,12 @@ def main(argv: list[str] | None = None) -> int:
     learners = ([] if args.no_policy else [("policy", args.policy)]) + (
         [] if args.no_pid else [("pid", args.controller)])
     results = {}
+    if args.report_only:
+        for name, _ in learners:
+            path = work / args.set_name / name / "eval.json"
+            results[name] = json.loads(path.read_text())
+        command = next(iter(results.values()))["command"]
+        learners = []
     for name, agent in learners:
         t1 = time.perf_counter()
         kw = {"workers": args.workers} | ({"backend": "processes"} if args.workers > 1 else {})
@@ -885,7 +931,9 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": command, "policy": None if args.no_policy else args.policy,
             "baseline": None if args.no_pid else args.controller, "set": args.set_name,
             "episodes": args.episodes, "seed": seed, "wind": args.wind,
-            "wall_s": round(time.perf_counter() - t0, 1), "work": str(work), "out": str(out),
+            "wall_s": round(sum(r.get("wall_s", 0.0) for r in results.values())
+                            if args.report_only else time.perf_counter() - t0, 1),
+            "work": str(work), "out": str(out),
             "envelope_text": _envelope_text(ENVELOPE)}
     png = False
     if "policy" in results and "pid" in results:
