@@ -118,6 +118,9 @@ def _check_export(fmt: str, policy_path: Path, out: Path, *extra_args: str) -> d
     assert meta["rates"]["sim_hz"] == policy.extra["env"]["sim_hz"]
     assert meta["aircraft"]["name"] == policy.extra["aircraft"]
     assert meta["network"]["parameters"] == sum(v.numel() for v in policy.module.state_dict().values())
+    example = np.array(meta["example"]["obs"], np.float32)
+    assert example.shape == (policy.spec["obs_dim"],)
+    assert np.array_equal(np.array(meta["example"]["action"], np.float32), policy(example))
     return meta
 
 

@@ -406,16 +406,17 @@ int main(void)
 """
 
 
-def c_runner(header: str | os.PathLike, cc: str | None = None) -> Callable[[np.ndarray], np.ndarray]:
-    """``run(obs (N, D) float32) -> actions (N, A)`` through the compiled header (a small
-    driver program piping float32 rows through ``flightrl_policy``)."""
+def c_runner(header: str | os.PathLike, cc: str | None = None,
+             flags: tuple[str, ...] = C_FLAGS) -> Callable[[np.ndarray], np.ndarray]:
+    """``run(obs (N, D) float32) -> actions (N, A)`` through the header compiled with ``flags``
+    (a small driver program piping float32 rows through ``flightrl_policy``)."""
     header = Path(header).resolve()
     tmp = Path(tempfile.mkdtemp(prefix="flightrl-c-"))
     driver = tmp / "driver.c"
     driver.write_text(_C_DRIVER.format(header=header.name))
     exe = tmp / "driver"
     try:
-        compile_c([driver], exe, header.parent, cc)
+        compile_c([driver], exe, header.parent, cc, flags)
     except Exception:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

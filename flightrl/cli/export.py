@@ -248,6 +248,13 @@ def export_policy(path: str | os.PathLike, fmt: str, out: str | os.PathLike | No
     try:
         sets = parity_sets(env, policy, samples, rollout_steps, envelope, seed)
         info = metadata(env, policy, path, notes)
+        first = sets[0]
+        obs0 = first.obs[0]
+        info["example"] = {
+            "description": f"observation 0 of the {first.name} parity set and the torch actor's "
+                           "action for it: a vector to test an integration with",
+            "obs": [float(x) for x in obs0],
+            "action": [float(x) for x in np.asarray(policy(obs0), np.float32)]}
     finally:
         env.close()
     return export(policy, fmt, out_dir, stem, sets, info, source=path)
