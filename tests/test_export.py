@@ -49,7 +49,7 @@ def _envelope_obs(policy, n: int, seed: int = 123, envelope: float = 2.0) -> np.
     d = policy.spec["obs_dim"]
     bound = np.full(d, envelope)
     for name, i0, i1 in policy.extra["obs_layout"]:
-        if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead"):
+        if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead", "pos_fine"):
             bound[i0:i1] = 1.0
     return np.random.default_rng(seed).uniform(-bound, bound, (n, d)).astype(np.float32)
 

@@ -63,6 +63,9 @@ OBS_BLOCKS: dict[str, tuple[str, str, str]] = {
     "pos_integral": ("m s", "body FLU",
                      "R^T I, I the integral over the episode of p - p_ref (world ENU), each world "
                      "axis clipped to +-pos_integral"),
+    "pos_fine": ("1", "body FLU",
+                 "tanh(pos_error / fine_scale), fine_scale in m: the position error magnified "
+                 "near zero"),
 }
 _CLIPPED_UNITS = {"m", "m/s", "rad/s", "m s"}
 
@@ -170,11 +173,13 @@ def action_metadata(env) -> dict[str, Any]:
     """The action -> physical command mapping of the env (hover, spans, clipping)."""
     a = env.spec_aircraft
     scale = float(env.config.action_scale)
+    hover, up, down = env.action_span  # what env.step applies
     controls = []
     for i, (name, prop) in enumerate(zip(a.control_names, a.control_props, strict=True)):
-        lo, hi, hov = float(a.control_low[i]), float(a.control_high[i]), float(env.hover[i])
-        controls.append({"index": i, "name": name, "property": prop, "low": lo, "high": hi,
-                         "hover": hov, "span_up": scale * (hi - hov), "span_down": scale * (hov - lo)})
+        controls.append({"index": i, "name": name, "property": prop,
+                         "low": float(a.control_low[i]), "high": float(a.control_high[i]),
+                         "hover": float(hover[i]), "span_up": float(up[i]),
+                         "span_down": float(down[i])})
     return {
         "size": int(env.n_act), "range": [-1.0, 1.0], "action_scale": scale,
         "clip": "clip each element to [-1, 1] first (the network's tanh output already is)",
