@@ -234,3 +234,24 @@ def test_cli_flies_a_policy_on_the_aircraft_it_was_trained_on(tmp_path, capsys):
     assert main(["eval", "--policy", str(path), "--manoeuvre", "hover:duration=1", "--episodes", "1",
                  "--aircraft", "quadrotor", "--out", str(tmp_path / "out2")]) == 2
     assert "observation layout" in capsys.readouterr().err
+
+
+def test_a_policy_file_is_read_once_per_evaluation(tmp_path, monkeypatch):
+    """It used to be read once for its aircraft and twice more for every entry (its env
+    settings, then its actor): 5 times for a two-entry suite."""
+    import torch
+
+    policy = ROOT / "policies" / "quad-hover.pt"
+    reads = []
+    real_load = torch.load
+
+    def counting_load(f, *args, **kwargs):
+        reads.append(os.fspath(f) if isinstance(f, (str, os.PathLike)) else f)
+        return real_load(f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", counting_load)
+    assert main(["eval", "--policy", str(policy), "--suite", "standard", "--only", "Q0,Q2a",
+                 "--episodes", "1", "--lead-in", "0.5", "--out", str(tmp_path)]) == 0
+    assert reads == [str(policy)]
+    doc = json.loads((tmp_path / "eval.json").read_text())
+    assert list(doc["manoeuvres"]) == ["Q0", "Q2a"] and doc["agent"]["kind"] == "policy"

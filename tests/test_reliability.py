@@ -1,4 +1,4 @@
-"""Issue 7: faults survived, bad input refused cleanly, nothing lost.
+"""Reliability: faults survived, bad input refused cleanly, nothing lost.
 
 Extends (does not repeat) the robustness tests elsewhere: test_env / test_heli (one quick soak
 each, bad actions), test_train (one SIGKILL, SIGINT to the trainer's pid, corrupt checkpoint,
@@ -7,16 +7,14 @@ crafted pickle, six bad configs), test_csv_trajectory (malformed CSVs, fuzzing),
 
 The slow tests (`pytest -m slow tests/test_reliability.py`) are the long versions: 200,000
 adversarial env steps, five SIGKILLs of a training run, a 10-million-row CSV. With
-FLIGHTRL_RELIABILITY_OUT=<file.jsonl> set, every test appends the counts it measured (steps,
-blow-ups, kills, bad inputs and how many were refused cleanly) to that file, for
-bench/results/reliability.md.
+FLIGHTRL_RELIABILITY_OUT=<file.jsonl> set, the tests that measure something (steps, blow-ups,
+kills, lost steps, threads, times) append it to that file.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
 import math
 import os
@@ -39,15 +37,15 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import flightrl  # noqa: F401  (registers the env ids)
-from flightrl.agents.ddpg import POLICY_FORMAT, load_policy, make_actor
+from flightrl.agents.networks import make_actor
+from flightrl.agents.policy_file import POLICY_FORMAT, load_policy
 from flightrl.agents.replay import ReplayBuffer
-from flightrl.sim.aircraft import AIRCRAFT
-from flightrl.cli import main
-from flightrl.training.config import load_toml, to_toml
 from flightrl.envs import ENV_IDS, FlightEnv
 from flightrl.manoeuvres import MANOEUVRES, load_csv, make
-from flightrl.training.offpolicy import DEFAULT_CONFIG, MetricsLog, load_checkpoint, resolve_config
+from flightrl.sim.aircraft import AIRCRAFT
 from flightrl.sim.wind import make_wind
+from flightrl.training.config import load_toml, to_toml
+from flightrl.training.offpolicy import DEFAULT_CONFIG, MetricsLog, load_checkpoint, resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
 REASONS = {"ground contact", "extreme body rate", "extreme speed", "nan",
@@ -64,31 +62,12 @@ def record(case: str, **counts) -> None:
             f.write(json.dumps({"case": case, **counts}) + "\n")
 
 
-def one_error_line(err: str) -> str:
-    """The single `flightrl: error: ...` line a refused input must give (no traceback)."""
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-    assert "Traceback" not in err, err
-    assert len(lines) == 1 and lines[0].startswith("flightrl: error: "), err
-    return lines[0]
-
-
 def last_error_line(err: str) -> str:
     """A failure mid-run (after the normal start-up lines): the last line is the one error."""
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     assert "Traceback" not in err, err
     assert [ln for ln in lines if ln.startswith("flightrl: error: ")] == lines[-1:], err
     return lines[-1]
-
-
-def cli(argv: list[str]) -> tuple[int, str, str]:
-    """Run `flightrl <argv>` in this process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main(argv)
-        except SystemExit as e:  # argparse: --help, usage errors
-            rc = e.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 # ======================================================================================
@@ -419,7 +398,7 @@ def test_five_random_sigkills_including_mid_checkpoint_write(tmp_path):
 # 3. Full or read-only output directory
 # ======================================================================================
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
+def tiny_run(tmp_path_factory, cli) -> Path:
     """A finished 200-step run (checkpoint, buffer, policies) made in this process."""
     base = tmp_path_factory.mktemp("tiny")
     cfg = write_config(base, steps=200, envs=1, ckpt=100, log_every=100)
@@ -437,7 +416,7 @@ def sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def test_output_under_a_regular_file_is_refused_naming_the_path(tmp_path):
+def test_output_under_a_regular_file_is_refused_naming_the_path(tmp_path, cli, one_error_line):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a file where the log directory should go\n")
     cfg = tmp_path / "c.toml"
@@ -447,7 +426,7 @@ def test_output_under_a_regular_file_is_refused_naming_the_path(tmp_path):
     assert rc == 2 and str(blocker) in line and "Not a directory" in line, line
 
 
-def test_checkpoint_to_a_full_device_keeps_the_last_checkpoint(tiny_run, tmp_path):
+def test_checkpoint_to_a_full_device_keeps_the_last_checkpoint(tiny_run, tmp_path, cli):
     """/dev/full in place of the checkpoint's temp file: ENOSPC on write, without root tools.
     Before the fix: a traceback (the OSError escaped the CLI) and a half-written temp file."""
     run = copy_run(tiny_run, tmp_path / "run")
@@ -584,7 +563,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_train_with_dead_rerun_viewer_keeps_going_and_warns_once(tmp_path):
+def test_train_with_dead_rerun_viewer_keeps_going_and_warns_once(tmp_path, cli):
     from flightrl.viz.rerun import read_rrd_summary
 
     url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
@@ -700,10 +679,6 @@ def test_coerced_actions(quad_env, name, action, expected):
     np.testing.assert_allclose(quad_env.prev_action, expected)
 
 
-def test_bad_action_counts():
-    record("bad-actions", tried=len(BAD_ACTIONS), clean=len(BAD_ACTIONS), coerced=len(GOOD_ACTIONS))
-
-
 # ======================================================================================
 # Bad input: CSV (beyond test_csv_trajectory's MALFORMED table)
 # ======================================================================================
@@ -748,8 +723,6 @@ def test_csv_bom_crlf_and_quotes_are_accepted(tmp_path):
     path.write_bytes(BOM + b't,x,y,z\r\n"0","0","0","0"\r\n1,1,0,0\n2,2,0,0\r\n')
     ref = load_csv(path)
     assert ref.duration == 2.0 and ref.columns == ["t", "x", "y", "z"]
-    record("bad-csv", tried=len(MORE_MALFORMED_CSV), clean=len(MORE_MALFORMED_CSV),
-           accepted_variants=1)
 
 
 def test_csv_that_would_be_too_long_an_episode_is_refused(tmp_path):
@@ -873,7 +846,8 @@ def no_training(monkeypatch):
 
 
 @pytest.mark.parametrize("body,key", BAD_CONFIGS, ids=[f"{i}" for i in range(len(BAD_CONFIGS))])
-def test_bad_config_is_one_line_naming_the_key_exit_2(tmp_path, no_training, body, key):
+def test_bad_config_is_one_line_naming_the_key_exit_2(tmp_path, no_training, body, key, cli,
+                                                     one_error_line):
     path = tmp_path / "bad.toml"
     logdir = f'[train]\nlogdir = "{tmp_path / "logs"}"\n'
     if isinstance(body, bytes):
@@ -894,7 +868,6 @@ def test_bom_in_config_is_accepted(tmp_path):
     path = tmp_path / "bom.toml"
     path.write_bytes(BOM + b"[train]\nsteps = 5\n")
     assert load_toml(path) == {"train": {"steps": 5}}
-    record("bad-config", tried=len(BAD_CONFIGS), clean=len(BAD_CONFIGS))
 
 
 def test_replay_buffer_bigger_than_memory_is_refused_before_allocating(tmp_path):
@@ -915,10 +888,14 @@ def test_replay_buffer_bigger_than_memory_is_refused_before_allocating(tmp_path)
 # ======================================================================================
 # Bad input: files
 # ======================================================================================
-def _resume_error(run: Path) -> str:
-    rc, _, err = cli(["train", "--resume", str(run), "--no-progress"])
-    assert rc == 2, err
-    return one_error_line(err)
+@pytest.fixture
+def resume_error(cli, one_error_line):
+    """`resume_error(run) -> line`: `train --resume run` must refuse with one error line."""
+    def run_it(run: Path) -> str:
+        rc, _, err = cli(["train", "--resume", str(run), "--no-progress"])
+        assert rc == 2, err
+        return one_error_line(err)
+    return run_it
 
 
 def _truncated(path: Path, frac: float) -> None:
@@ -931,7 +908,7 @@ CKPT_DAMAGE = ["deleted", "empty", "trunc-10%", "trunc-50%", "trunc-90%", "trunc
 
 
 @pytest.mark.parametrize("damage", CKPT_DAMAGE)
-def test_damaged_checkpoint_is_refused_naming_the_file(tiny_run, tmp_path, damage):
+def test_damaged_checkpoint_is_refused_naming_the_file(tiny_run, tmp_path, damage, resume_error):
     run = copy_run(tiny_run, tmp_path / "run")
     last = run / "checkpoints" / "last.pt"
     if damage == "deleted":  # killed before its first checkpoint: nothing to resume from
@@ -952,28 +929,28 @@ def test_damaged_checkpoint_is_refused_naming_the_file(tiny_run, tmp_path, damag
         ckpt = torch.load(last, weights_only=True)
         del ckpt["buffer_capacity"], ckpt["obs_layout"]
         torch.save(ckpt, last)
-    line = _resume_error(run)
+    line = resume_error(run)
     assert str(last) in line, line
     assert any(w in line for w in ("corrupt", "not a flightrl checkpoint", "no checkpoint at")), line
 
 
 @pytest.mark.parametrize("damage", ["truncated", "missing", "garbage"])
-def test_damaged_replay_buffer_is_refused_naming_the_file(tiny_run, tmp_path, damage):
+def test_damaged_replay_buffer_is_refused_naming_the_file(tiny_run, tmp_path, damage, resume_error):
     run = copy_run(tiny_run, tmp_path / "run")
     buf = run / "checkpoints" / load_checkpoint(run / "checkpoints" / "last.pt")["buffer_file"]
     {"truncated": lambda: _truncated(buf, 0.6), "missing": buf.unlink,
      "garbage": lambda: buf.write_bytes(b"PK\x03\x04" + os.urandom(500))}[damage]()
-    line = _resume_error(run)
+    line = resume_error(run)
     assert str(buf) in line and "cannot load replay buffer" in line, line
 
 
 @pytest.mark.parametrize("change", ["lookahead = 3", 'aircraft = "rc-heli"'])
-def test_checkpoint_from_another_observation_layout(tiny_run, tmp_path, change):
+def test_checkpoint_from_another_observation_layout(tiny_run, tmp_path, change, resume_error):
     run = copy_run(tiny_run, tmp_path / "run")
     key = change.split(" = ")[0]
     text = (run / "config.toml").read_text()
     (run / "config.toml").write_text(re.sub(rf"(?m)^{key} = .*$", change, text, count=1))
-    line = _resume_error(run)
+    line = resume_error(run)
     assert "trained for observation layout [['pos_error', 0, 3]" in line and "env has" in line, line
     assert str(run / "checkpoints" / "last.pt") in line
 
@@ -998,7 +975,7 @@ WRONG_FILE_CASES = [  # (argv with {name} placeholders, words in the error)
     (["eval", "--policy", "{notes.rrd}", "--manoeuvre", "hover"], "cannot load policy"),
     (["eval", "--policy", "{last.pt}", "--manoeuvre", "hover"], "not a flightrl policy file"),
     (["eval", "--policy", "{truncated-policy.pt}", "--manoeuvre", "hover"], "cannot load policy"),
-    (["eval", "--policy", "{dir}", "--manoeuvre", "hover"], "no such policy file"),
+    (["eval", "--policy", "{dir}", "--manoeuvre", "hover"], "is a directory, not a policy file"),
     (["eval", "--policy", "{buffer.npz}", "--manoeuvre", "hover"], "cannot load policy"),
     (["replay", "{policy.pt}"], "not a flightrl flight log"),
     (["replay", "{buffer.npz}"], "not a flightrl flight log"),
@@ -1011,7 +988,8 @@ WRONG_FILE_CASES = [  # (argv with {name} placeholders, words in the error)
 
 @pytest.mark.parametrize("argv,words", WRONG_FILE_CASES, ids=[" ".join(c[0][:2]) + f"-{i}"
                                                               for i, c in enumerate(WRONG_FILE_CASES)])
-def test_wrong_file_where_another_is_expected(wrong_files, tmp_path, argv, words):
+def test_wrong_file_where_another_is_expected(wrong_files, tmp_path, argv, words, cli,
+                                              one_error_line):
     for name, path in wrong_files.items():
         argv = [a.replace("{" + name + "}", str(path)) for a in argv]
     if argv[0] in ("eval", "fly"):
@@ -1019,11 +997,6 @@ def test_wrong_file_where_another_is_expected(wrong_files, tmp_path, argv, words
     rc, _, err = cli(argv)
     line = one_error_line(err)
     assert rc == 2 and words in line, line
-
-
-def test_wrong_file_counts():
-    n = len(CKPT_DAMAGE) + 3 + 2 + len(WRONG_FILE_CASES)
-    record("bad-files", tried=n, clean=n)
 
 
 # --- crafted pickles ------------------------------------------------------------------------
@@ -1035,7 +1008,7 @@ class _Evil:
         return (os.system, (f"touch {self.marker}",))
 
 
-def test_crafted_pickles_never_run_code_through_the_cli(tiny_run, tmp_path):
+def test_crafted_pickles_never_run_code_through_the_cli(tiny_run, tmp_path, cli, one_error_line):
     """test_train checks load_policy; here every CLI path that reads a user-given file."""
     marker = tmp_path / "pwned"
     evil_pt = tmp_path / "evil.pt"
@@ -1063,7 +1036,6 @@ def test_crafted_pickles_never_run_code_through_the_cli(tiny_run, tmp_path):
         line = one_error_line(err)
         assert rc == 2 and words in line, (argv, line)
         assert not marker.exists(), f"code ran: {argv}"
-    record("crafted-pickles", tried=len(cases), clean=len(cases), code_ran=0)
 
 
 def _policy_payload(obs: int = 43, hidden=(8,)) -> dict:
@@ -1108,7 +1080,6 @@ def test_truncated_policy_at_every_twentieth_is_a_clean_error(tmp_path):
         path.write_bytes(data[: len(data) * k // 20])
         with pytest.raises(ValueError, match="cannot load policy|not a flightrl policy"):
             load_policy(path)
-    record("bad-policy-files", tried=20 + len(EDITED_POLICIES), clean=20 + len(EDITED_POLICIES))
 
 
 # ======================================================================================
@@ -1117,16 +1088,14 @@ def test_truncated_policy_at_every_twentieth_is_a_clean_error(tmp_path):
 def _subcommands() -> list[str]:
     import argparse
 
-    from flightrl import cli as cli_mod
+    from flightrl.cli import build_parser
 
-    cli_mod._EXTRA_COMMANDS.clear()
-    cli_mod._load_extra_commands()
-    parser = cli_mod.build_parser()
+    parser = build_parser()
     (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
     return sorted(sub.choices)
 
 
-def test_every_subcommand_has_working_help():
+def test_every_subcommand_has_working_help(cli):
     cmds = _subcommands()
     assert {"train", "eval", "fly", "replay", "manoeuvres", "aircraft"} <= set(cmds)
     for cmd in [None, *cmds]:
@@ -1138,7 +1107,6 @@ def test_every_subcommand_has_working_help():
     assert rc == 2 and "usage: flightrl" in out
     rc, _, err = cli(["fyl"])
     assert rc == 2 and "invalid choice: 'fyl'" in err and "fly" in err
-    record("cli-help", subcommands=cmds)
 
 
 AIRCRAFT_NAMES = list(AIRCRAFT)
@@ -1163,7 +1131,7 @@ UNKNOWN_NAMES = [  # (argv, the names the message must list)
 
 @pytest.mark.parametrize("argv,names", UNKNOWN_NAMES, ids=[" ".join(u[0][:3]) + f"-{i}"
                                                            for i, u in enumerate(UNKNOWN_NAMES)])
-def test_unknown_names_list_the_valid_ones(tmp_path, monkeypatch, argv, names):
+def test_unknown_names_list_the_valid_ones(tmp_path, monkeypatch, argv, names, cli, one_error_line):
     monkeypatch.chdir(tmp_path)
     if argv[0] in ("fly", "eval"):
         argv = argv + ["--out", str(tmp_path / "out")]
@@ -1177,23 +1145,116 @@ def test_unknown_names_list_the_valid_ones(tmp_path, monkeypatch, argv, names):
     assert not (tmp_path / "logs").exists(), "a refused train command left a run directory"
 
 
-def test_unknown_name_counts():
-    record("cli-names", tried=len(UNKNOWN_NAMES), clean=len(UNKNOWN_NAMES))
+# ======================================================================================
+# Bad input: numbers, specs and paths given to eval, fly and replay
+# ======================================================================================
+EVAL = ["eval", "--controller", "pid", "--manoeuvre", "hover:duration=2"]
+BAD_OPTIONS = [  # (argv, words in the one error line)
+    (EVAL + ["--episodes", "0"], "--episodes must be an integer from 1 to 10,000 (MAX_EPISODES), got 0"),
+    (EVAL + ["--episodes", "-5"], "--episodes must be an integer from 1 to 10,000"),
+    (EVAL + ["--episodes", "10001"], "(MAX_EPISODES), got 10001"),
+    (EVAL + ["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+    (["fly", "--manoeuvre", "hover:duration=1", "--seed", "-1"], "--seed must be an integer >= 0"),
+    (EVAL + ["--rerun", "serve", "--port", "99999"], "--port must be a port 0..65535"),
+    (["fly", "--rerun", "serve", "--port", "-1"], "--port must be a port 0..65535"),
+    (["replay", "x.npz", "--rerun", "serve", "--port", "70000"], "--port must be a port 0..65535"),
+    (EVAL + ["--rerun", "serve", "--bind", "everywhere"], "--bind must be an IP address"),
+    (["eval", "--controller", "pid", "--manoeuvre", "circle:radius=1e308"],
+     "circle:radius=1e+308,speed=2,laps=3,yaw=fixed,ramp=2,hold=1: these parameters give no finite"),
+    (["eval", "--controller", "pid", "--manoeuvre", "flip:flip_time=1e-300"],
+     "these parameters give no finite reference"),
+    (["fly", "--manoeuvre", "circle:radius=1e308"], "these parameters give no finite reference"),
+]
+
+
+@pytest.mark.parametrize("argv,words", BAD_OPTIONS, ids=[f"{a[0]}-{i}" for i, (a, _) in enumerate(BAD_OPTIONS)])
+def test_out_of_range_options_are_one_line_exit_2(tmp_path, cli, one_error_line, argv, words):
+    """Before: --episodes 0 ran 10, a negative seed or a port > 65535 gave a traceback, and the
+    manoeuvres printed numpy RuntimeWarnings before their error."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rc, out, err = cli(argv + ["--out", str(tmp_path / "out")])
+    line = one_error_line(err)
+    assert rc == 2 and words in line, line
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], caught
+    assert not (tmp_path / "out").exists()
+
+
+HUGE_EPISODES = r'''
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+from flightrl.cli import main
+sys.exit(main(["eval", "--controller", "pid", "--manoeuvre", "hover:duration=2",
+               "--episodes", "10000000000000", "--out", sys.argv[1]]))
+'''
+
+
+def test_huge_episode_count_is_refused_without_building_a_seed_list(tmp_path):
+    """10^13 episodes used to build the seed list first (22 GB); in a child limited to 2 GiB of
+    address space that would be a MemoryError traceback instead of the one-line refusal."""
+    proc = subprocess.run([sys.executable, "-c", HUGE_EPISODES, str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == ("flightrl: error: --episodes must be an integer from 1 to "
+                                   "10,000 (MAX_EPISODES), got 10000000000000")
+
+
+@pytest.mark.parametrize("speed", ["1e15", "1e16", "1e+16"])
+def test_wind_that_blows_the_state_up_at_once_is_scored_as_a_crash(tmp_path, cli, speed):
+    """steady:speed=1e16 was written back as 1e+16 and split on its "+" ("speed='1e' is not a
+    number"); at 1e15 the state is NaN from the first step and eval aborted ("Track.pos is not
+    finite at its first sample"). Both are episodes that crashed."""
+    out = tmp_path / "out"
+    rc, _, err = cli(EVAL + ["--episodes", "2", "--wind", f"steady:speed={speed}", "--out", str(out)])
+    assert rc == 0, err
+    (rec,) = json.loads((out / "eval.json").read_text())["manoeuvres"].values()
+    agg = rec["aggregate"]
+    assert agg["crash_count"] == 2 and agg["success_count"] == 0 and agg["reasons"] == {"nan": 2}
+    assert "+" not in rec["wind"] and make_wind(rec["wind"]).spec == rec["wind"]
+
+
+def test_a_directory_as_trajectory_says_it_is_a_directory(tmp_path, cli, one_error_line):
+    rc, _, err = cli(["eval", "--controller", "pid", "--trajectory", str(tmp_path),
+                      "--out", str(tmp_path / "out")])
+    line = one_error_line(err)
+    assert rc == 2 and f"{tmp_path}: is a directory, not a trajectory file" in line, line
+
+
+def test_an_empty_policy_file_says_it_is_empty(tmp_path, cli, one_error_line):
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    rc, _, err = cli(["eval", "--policy", str(empty), "--manoeuvre", "hover",
+                      "--out", str(tmp_path / "out")])
+    line = one_error_line(err)
+    assert rc == 2 and line == f"flightrl: error: {empty}: cannot load policy: the file is empty (0 bytes)"
+
+
+def test_replay_keeps_an_existing_recording_unless_forced(tmp_path, cli, one_error_line):
+    """replay used to overwrite <out>/rerun/<name>.rrd silently (and wrote it mode 0600)."""
+    from flightrl.evaluation.fly import fly
+
+    fly(manoeuvre="hover:duration=0.5", out=tmp_path / "run", quiet=True)
+    (flight,) = (tmp_path / "run" / "flights").glob("*.npz")
+    rrd = tmp_path / "run" / "rerun" / f"{flight.stem}.rrd"
+    old = os.umask(0o022)
+    try:
+        assert cli(["replay", str(flight)])[0] == 0
+        assert rrd.stat().st_mode & 0o777 == 0o644
+        before = rrd.read_bytes()
+        rc, _, err = cli(["replay", str(flight)])
+        line = one_error_line(err)
+        assert rc == 2 and f"{rrd}: a recording of this name exists already" in line and "--force" in line
+        assert rrd.read_bytes() == before and [p.name for p in rrd.parent.iterdir()] == [rrd.name]
+        assert cli(["replay", str(flight), "--force"])[0] == 0
+    finally:
+        os.umask(old)
 
 
 # ======================================================================================
 # Property-based fuzzing: nothing but the documented exceptions
 # ======================================================================================
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
-_counts: dict[str, dict[str, int]] = {}
-
-
-def _count(name: str, outcome: str) -> None:
-    c = _counts.setdefault(name, {"tried": 0, "clean_error": 0, "accepted": 0})
-    c["tried"] += 1
-    c[outcome] += 1
-
-
 SPEC_PIECES = st.sampled_from(
     list(MANOEUVRES) + [k for c in MANOEUVRES.values() for k in c.params()]
     + [":", "=", ",", " ", "_", "-", ".", "0", "1", "-1", "2.5", "1e3", "1e309", "nan", "inf",
@@ -1219,13 +1280,10 @@ def test_fuzz_manoeuvre_specs(spec):
     try:
         ref = make(spec)
     except ValueError:
-        _count("manoeuvre-spec", "clean_error")
         return
     except FileNotFoundError:  # a spec ending in .csv is a path
         assert spec.strip().lower().endswith(".csv")
-        _count("manoeuvre-spec", "clean_error")
         return
-    _count("manoeuvre-spec", "accepted")
     assert math.isfinite(ref.duration) and ref.duration > 0
     s = ref.sample(np.linspace(0.0, ref.duration, 7))
     for arr in (s.pos, s.vel, s.quat, s.rates):
@@ -1244,9 +1302,7 @@ def test_fuzz_wind_specs(spec):
     try:
         wind = make_wind(spec)
     except ValueError:
-        _count("wind-spec", "clean_error")
         return
-    _count("wind-spec", "accepted")
     wind.reset(np.random.default_rng(0))
     for k in range(5):
         mean, gust = wind.step(0.02 * k, 0.02, 2.0, 1.0)
@@ -1283,9 +1339,7 @@ def test_fuzz_config_dicts(tmp_path_factory, data):
         cfg = resolve_config(None, overrides=data)
     except ValueError as e:
         assert "\n" not in str(e)
-        _count("config-dict", "clean_error")
         return
-    _count("config-dict", "accepted")
     # What a run writes to config.toml must read back as the same config (resume relies on it).
     path = tmp_path_factory.getbasetemp() / "roundtrip.toml"
     path.write_text(to_toml(cfg) + "\n")
@@ -1300,9 +1354,7 @@ def test_fuzz_config_files(tmp_path_factory, data):
     try:
         resolve_config(str(path))
     except ValueError:
-        _count("config-file", "clean_error")
         return
-    _count("config-file", "accepted")
 
 
 ENV_FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
@@ -1318,9 +1370,7 @@ def test_fuzz_env_config_values(kw):
     try:
         env = FlightEnv(manoeuvre="hover:duration=1", **kw)
     except ValueError:
-        _count("env-config", "clean_error")
         return
-    _count("env-config", "accepted")
     obs, _ = env.reset(seed=0)
     for _ in range(3):
         obs, r, *_ = env.step(np.zeros(4))
@@ -1351,16 +1401,8 @@ def test_fuzz_env_step(quad_env, action):
             obs, r, term, trunc, info = env.step(action)
         except ValueError as e:
             assert "action" in str(e)
-            _count("env-step", "clean_error")
             return
-    _count("env-step", "accepted")
     assert np.all(np.isfinite(obs)) and math.isfinite(r) and env.observation_space.contains(obs)
     assert np.all(np.abs(env.prev_action) <= 1.0)
     if term or trunc:
         env.reset()
-
-
-def test_fuzz_counts():
-    """Runs after the fuzz tests in this module (file order): report what they tried."""
-    for name, c in sorted(_counts.items()):
-        record(f"fuzz-{name}", **c)

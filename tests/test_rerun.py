@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 import warnings
@@ -213,6 +214,37 @@ def test_serve_refuses_busy_port():
         s.listen()
         with pytest.raises(OSError, match="already in use"):
             RerunSink("serve", grpc_port=s.getsockname()[1])
+
+
+def _listening_addresses(port: int) -> set[str]:
+    """IPv4 addresses with a socket listening on `port` (from /proc/net/tcp)."""
+    out = set()
+    with open("/proc/net/tcp") as f:
+        for line in f.readlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            host, p = local.split(":")
+            if state == "0A" and int(p, 16) == port:
+                out.add(socket.inet_ntoa(bytes.fromhex(host)[::-1]))
+    return out
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/net/tcp"), reason="reads /proc/net/tcp")
+def test_serve_listens_on_localhost_unless_bound_elsewhere():
+    """The gRPC server used to listen on 0.0.0.0 (every interface, no authentication)."""
+    for bind, expected in ((None, {"127.0.0.1"}), ("0.0.0.0", {"0.0.0.0"})):
+        sink = RerunSink("serve", grpc_port=0, **({"bind": bind} if bind else {}))
+        try:
+            port = sink._addr[1]
+            assert _listening_addresses(port) == expected
+            assert sink.url == f"rerun+http://127.0.0.1:{port}/proxy"
+        finally:
+            sink.close()
+
+
+@pytest.mark.parametrize("port", [99999, -1, 65536])
+def test_serve_refuses_a_port_out_of_range(port):
+    with pytest.raises(ValueError, match=r"port must be 0\.\.65535"):
+        RerunSink("serve", grpc_port=port)
 
 
 def test_connect_to_dead_viewer_warns_once_and_keeps_going():

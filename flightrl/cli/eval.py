@@ -96,13 +96,19 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.episodes is not None:
         check_episodes(args.episodes, "--episodes")
     check_seed(args.seed, "--seed")
-    if args.policy and Path(args.policy).is_file():
-        rc = _discrete(args, args.episodes or DEFAULT_EPISODES)
-        if rc is not None:
+    agent = None
+    if args.policy and Path(args.policy).is_file():  # read once, here
+        try:
+            agent = resolve_agent(Path(args.policy))
+        except ValueError:  # not a continuous-action policy: a discrete-control one?
+            rc = _discrete(args, args.episodes or DEFAULT_EPISODES)
+            if rc is None:
+                raise
             return rc
     if not (args.manoeuvre or args.trajectory or args.suite):
         raise CliError("one of --manoeuvre, --trajectory or --suite is required")
-    agent = resolve_agent(Path(args.policy) if args.policy else args.controller)
+    if agent is None:
+        agent = resolve_agent(Path(args.policy) if args.policy else args.controller)
     if args.trajectory:
         trajectory = Path(args.trajectory)
         if trajectory.is_dir():

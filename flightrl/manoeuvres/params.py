@@ -16,9 +16,12 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
 from flightrl.manoeuvres.base import Reference
 
 Value = float | int | str
+PROBE_POINTS = 33  # times at which a new manoeuvre is sampled once, as a check
 
 
 @dataclass(frozen=True)
@@ -111,7 +114,19 @@ class Manoeuvre(Reference):
     def __post_init__(self) -> None:
         for key, spec in self.params().items():
             setattr(self, key, spec.coerce(self.name, key, getattr(self, key)))
-        self._setup()
+        # Parameters each within their range can still combine into a reference that overflows
+        # (a 1e308 m circle) or divides by ~0 (a 1e-300 s flip): check that the set-up and a
+        # probe of the reference compute without a floating-point error, before anything uses it.
+        try:
+            with np.errstate(over="raise", invalid="raise", divide="raise"):
+                self._setup()
+                if not math.isfinite(self.duration):
+                    raise FloatingPointError(f"its duration is {self.duration} s")
+                probe = self.sample(np.linspace(0.0, self.duration, PROBE_POINTS))
+        except (FloatingPointError, OverflowError, ZeroDivisionError) as e:
+            raise ValueError(f"{self.spec}: these parameters give no finite reference ({e})") from None
+        if not all(np.all(np.isfinite(a)) for a in (probe.pos, probe.vel, probe.quat, probe.rates)):
+            raise ValueError(f"{self.spec}: these parameters give no finite reference")
 
     def _setup(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError

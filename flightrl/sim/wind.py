@@ -43,6 +43,7 @@ state is then advanced by dt for the next call. All speeds are m/s in ENU.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,9 +143,14 @@ class WindEvent:
 
 
 def _fmt(v: float | str) -> str:
+    """A value as the canonical spec writes it: no "+" (which separates terms), e.g. 1e16."""
     if isinstance(v, str):
         return v
-    return str(int(v)) if float(v).is_integer() and abs(v) < 1e15 else repr(float(v))
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e15 else repr(float(v)).replace("e+", "e")
+
+
+# A "+" separates terms, except the exponent sign of a number such as 1e+16.
+_TERMS = re.compile(r"(?<![0-9.][eE])\+|\+(?![0-9])")
 
 
 def _from_dir_unit(dir_deg: float) -> tuple[float, float]:
@@ -451,7 +457,7 @@ def make_wind(spec: str) -> Wind:
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"wind spec {spec!r} is empty; valid models: {sorted(_MODELS)}")
     comps: list[_Component] = []
-    for term in spec.replace(" ", "").split("+"):
+    for term in _TERMS.split(spec.replace(" ", "")):
         name, _, body = term.partition(":")
         name = name.lower()
         if name not in _MODELS:
