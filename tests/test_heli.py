@@ -1,4 +1,4 @@
-"""Helicopters (issue 6): the rc-heli model, its spec and governor, the classical baseline, envs."""
+"""Helicopters: the rc-heli model, its spec and governor, the classical baseline, envs."""
 
 import subprocess
 import sys
