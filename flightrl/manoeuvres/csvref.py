@@ -19,7 +19,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 import warnings
 from array import array
 
@@ -27,6 +26,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline, PchipInterpolator
 from scipy.spatial.transform import Rotation, RotationSpline
 
+from flightrl import atomic
 from flightrl.frames import quat_to_euler
 from flightrl.manoeuvres.base import Reference, RefSample, wrap_angle
 from flightrl.manoeuvres.flatness import flat_attitude
@@ -256,7 +256,7 @@ def save_csv(ref: Reference, path: str | os.PathLike, rate_hz: float = 100.0) ->
     """Sample `ref` on a uniform grid over [0, duration] (both ends included) and write a CSV.
 
     Columns: t,x,y,z,yaw,qw,qx,qy,qz,vx,vy,vz,p,q,r. Quaternion signs are made continuous and
-    yaw is unwrapped. The file is written to a temporary file and moved into place atomically.
+    yaw is unwrapped. The file is written atomically (`flightrl.atomic`).
     """
     path = os.fspath(path)
     if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -270,14 +270,9 @@ def save_csv(ref: Reference, path: str | os.PathLike, rate_hz: float = 100.0) ->
     flips = np.sign(np.sum(quat[1:] * quat[:-1], axis=-1))
     quat[1:] *= np.cumprod(np.where(flips == 0, 1.0, flips))[:, None]
     data = np.column_stack([t, s.pos, np.unwrap(s.yaw), quat, s.vel, s.rates])
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(",".join(COLUMNS) + "\n")
-            np.savetxt(f, data, fmt="%.12g", delimiter=",")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+
+    def fill(f) -> None:
+        f.write((",".join(COLUMNS) + "\n").encode())
+        np.savetxt(f, data, fmt="%.12g", delimiter=",")
+
+    atomic.write(path, fill)
