@@ -1,0 +1,2 @@
+"""Logged flights: viewing them in Rerun, re-simulating them and reusing them for training
+(`replay`)."""
