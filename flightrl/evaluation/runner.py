@@ -35,6 +35,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from flightrl import flightlog
 from flightrl.envs.flight_env import FlightEnv, InitRanges
 from flightrl.envs.rollout import rollout
@@ -59,17 +61,21 @@ MAX_EPISODES = 10_000
 # ---------------------------------------------------------------------------------- checks
 def check_episodes(episodes: int, option: str = "episodes") -> int:
     """`episodes` if it is an integer in 1..MAX_EPISODES; ValueError naming `option` otherwise."""
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or not 1 <= episodes <= MAX_EPISODES:
+    if not _is_int(episodes) or not 1 <= episodes <= MAX_EPISODES:
         raise ValueError(f"{option} must be an integer from 1 to {MAX_EPISODES:,} "
                          f"(MAX_EPISODES), got {episodes!r}")
-    return episodes
+    return int(episodes)
 
 
 def check_seed(seed: int, option: str = "seed") -> int:
     """`seed` if it is an integer >= 0; ValueError naming `option` otherwise."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if not _is_int(seed) or seed < 0:
         raise ValueError(f"{option} must be an integer >= 0, got {seed!r}")
-    return seed
+    return int(seed)
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
 
 
 def check_workers(workers: int, address: str | None, backend: str) -> None:
@@ -341,8 +347,7 @@ def evaluate(policy_or_controller_factory: AgentSource | Agent,
     Ray cluster, `backend` is "auto" | "ray" | "processes"); the metrics are identical to the
     serial run's.
     """
-    check_episodes(episodes)
-    check_seed(seed)
+    episodes, seed = check_episodes(episodes), check_seed(seed)
     check_workers(workers, address, backend)
     agent = resolve_agent(policy_or_controller_factory)
     ref = make(manoeuvre_spec)
@@ -388,8 +393,7 @@ def run_suite(policy_or_controller_factory: AgentSource | Agent,
     reference cannot be built is recorded with an "error" and counts as failed; any other
     error (a bad policy, a bad option) raises. Writes eval.json and summary.md to out_dir.
     workers, address, backend: as in `evaluate` (episodes of all entries share the workers)."""
-    check_episodes(episodes)
-    check_seed(seed)
+    episodes, seed = check_episodes(episodes), check_seed(seed)
     check_workers(workers, address, backend)
     agent = resolve_agent(policy_or_controller_factory)
     entries = select_entries(suite, only)
