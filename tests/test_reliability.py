@@ -226,8 +226,9 @@ TMP_NAME = re.compile(r".*\.tmp(\d+)$")
 def check_run_dir(run: Path, killed: set[int] = frozenset()) -> tuple[dict, list[Path]]:
     """Every file of a run directory is whole and loads with flightrl's own readers.
 
-    Temp files (`*.tmp<pid>`) are allowed only from a process in `killed` (cut off mid-write;
-    they are never read and the next start sweeps them). Returns (last checkpoint, temp files)."""
+    Temp files (`*.tmp<pid>`) and the run's `lock` are allowed only from a process in `killed`
+    (cut off mid-write; they are never read and the next start sweeps them or takes the lock
+    over). Returns (last checkpoint, temp files)."""
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
     cfg = resolve_config(str(run / "config.toml"))
     obs_dim, act_dim = ckpt["obs_layout"][-1][2], ckpt["agent"]["act_dim"]
@@ -242,6 +243,8 @@ def check_run_dir(run: Path, killed: set[int] = frozenset()) -> tuple[dict, list
             temps.append(p)
         elif p.name in ("last.pt", "config.toml"):
             pass  # loaded above
+        elif p.name == "lock" and p.parent == run:  # the run's lock: left only by a killed run
+            assert killed, f"lock file of a run that ended cleanly: {p}"
         elif p.parent.name == "checkpoints" and re.fullmatch(r"buffer-\d+\.npz", p.name):
             ReplayBuffer(obs_dim, act_dim, ckpt["buffer_capacity"], n_envs=cfg.train.envs).load(p)
         elif re.fullmatch(r"policy(_last)?\.pt", p.name):
