@@ -13,9 +13,9 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
     rotor_speed    R     (helicopters only) rotor rpm / nominal - 1
     att_lookahead  6K    (only with `lookahead_att`) R_ref(t + k h)^T R for k = 1..K, 6-D as
                          att_error_6d: the attitude the reference is about to ask for
-    pos_integral   3     (only with `pos_integral` > 0) R^T I, where I is the world-frame
-                         integral of p - p_ref over the episode, m s, each axis clipped to
-                         +-pos_integral: what lets a policy remove a steady offset
+    pos_integral   3     (only with `pos_integral` > 0) R^T I / pos_integral, where I is the
+                         world-frame integral of p - p_ref over the episode (m s), each axis
+                         clipped to +-pos_integral: what lets a policy remove a steady offset
     pos_fine       3     (only with `fine_scale` > 0) tanh(pos_error / fine_scale): the position
                          error magnified near zero, saturating past a few fine_scale
 
@@ -270,7 +270,8 @@ class FlightEnv(gym.Env):
         n_obs = self.obs_layout[-1][2]
         bound = np.full(n_obs, OBS_BOUND, np.float32)
         for name, i0, i1 in self.obs_layout:
-            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead", "pos_fine"):
+            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead", "pos_fine",
+                        "pos_integral"):
                 bound[i0:i1] = 1.0
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
@@ -510,14 +511,16 @@ class FlightEnv(gym.Env):
 
     def _integrate(self, a: float, b: float, c: float, rot) -> list[float]:
         """Add one step of the world-frame position error (m) to the clipped integral; return
-        the integral in the body frame, m s. Observing the state again (a reset) adds nothing."""
+        the integral in the body frame as a fraction of its bound. Observing the state again (a
+        reset) adds nothing."""
         acc = self._integral
         if self.step_index != self._integral_step:
             lim, dt = self.config.pos_integral, self.dt
             acc[:] = [min(lim, max(-lim, x + e * dt)) if math.isfinite(e) else x
                       for x, e in zip(acc, (a, b, c), strict=True)]
             self._integral_step = self.step_index
-        a, b, c = acc
+        k = 1.0 / self.config.pos_integral
+        a, b, c = acc[0] * k, acc[1] * k, acc[2] * k
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
         return [a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22]
 
