@@ -270,9 +270,10 @@ class FlightEnv(gym.Env):
         n_obs = self.obs_layout[-1][2]
         bound = np.full(n_obs, OBS_BOUND, np.float32)
         for name, i0, i1 in self.obs_layout:
-            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead", "pos_fine",
-                        "pos_integral"):
+            if name in ("attitude", "att_error_6d", "prev_action", "att_lookahead", "pos_fine"):
                 bound[i0:i1] = 1.0
+            elif name == "pos_integral":  # a clipped world vector seen in the body frame
+                bound[i0:i1] = math.sqrt(3.0)
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
         self._ref = self._tabulate_reference()
