@@ -11,13 +11,15 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import flightrl  # noqa: F401  (registers the ids)
+from flightrl.agents.discrete_policy import load_discrete_policy
 from flightrl.agents.dqn import DQN, DQNConfig, load_dqn_policy
 from flightrl.agents.model_vi import CountModel, value_iteration
 from flightrl.agents.qtable import QTable, QTableConfig
 from flightrl.cli import main
 from flightrl.envs import DISCRETE_ENV_IDS
 from flightrl.envs.discrete import DIRECTIONS, QuadAltitudeDiscreteEnv, QuadWaypointsDiscreteEnv
-from flightrl.training.discrete import evaluate_discrete, load_discrete_policy, resolve_config
+from flightrl.evaluation.discrete import evaluate_discrete
+from flightrl.training.discrete import resolve_config
 
 ALT, WPT = "flightrl/QuadAltitudeDiscrete-v0", "flightrl/QuadWaypointsDiscrete-v0"
 

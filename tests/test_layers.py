@@ -33,10 +33,7 @@ LAYERS = {
 ROOT = Path(flightrl.__file__).resolve().parent
 
 # Edges still to remove (each one must still exist, so this list can only shrink).
-PENDING = {
-    "flightrl.training.offpolicy -> flightrl.cli",
-    "flightrl.training.discrete -> flightrl.training.offpolicy",
-}
+PENDING: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:

@@ -81,7 +81,8 @@ def _command_line(args: argparse.Namespace, episodes: int, out: Path) -> str:
 
 def _discrete(args: argparse.Namespace, episodes: int) -> int | None:
     """Evaluate a discrete-control policy file (its own env); None if it is not one."""
-    from flightrl.training.discrete import eval_cli, is_discrete_policy
+    from flightrl.agents.discrete_policy import is_discrete_policy
+    from flightrl.evaluation.discrete import eval_cli
 
     if not is_discrete_policy(args.policy):
         return None

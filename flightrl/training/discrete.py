@@ -19,8 +19,10 @@ unknown keys are errors that name the key.
 `checkpoints/last.*` (everything needed to resume: table and counts, or networks, optimiser and
 replay buffer; RNG states; step), `policy.npz` (q-table, model-vi) or `policy.pt` (dqn): the
 best deterministic argmax controller by evaluation, and `policy_last.*`. `--resume logs/<run>`
-continues from the last checkpoint. Evaluation: `eval_episodes` episodes with seeds 10_000 + i,
-the greedy controller; `flightrl eval --policy logs/<run>/policy.npz` runs it again.
+continues from the last checkpoint. Evaluation (`flightrl.evaluation.discrete`):
+`eval_episodes` episodes with seeds 10_000 + i, the greedy controller; `flightrl eval --policy
+logs/<run>/policy.npz` runs it again. The loop (signals, run directory, metrics.jsonl,
+cadence) is `flightrl.training.loop.RunLoop`; `DiscreteTrainer` is its task.
 """
 
 from __future__ import annotations
@@ -28,30 +30,32 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import signal
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from flightrl import atomic
-from flightrl.agents.dqn import DQN, DQNConfig, load_dqn_policy
+from flightrl.agents.discrete_policy import TablePolicy, load_discrete_policy  # noqa: F401  (load_discrete_policy: re-exported)
+from flightrl.agents.dqn import DQN, DQNConfig
 from flightrl.agents.model_vi import CountModel
 from flightrl.agents.qtable import QTable, QTableConfig
-from flightrl.training.config import from_dict, load_toml, to_toml
-from flightrl.envs import DISCRETE_ENV_IDS
 from flightrl.envs.discrete import AltitudeConfig, WaypointsConfig
+from flightrl.evaluation.discrete import (  # noqa: F401  (ALT_BAR_M, ALT_HOLD_S, EVAL_SEED, json_safe: re-exported)
+    ALT_BAR_M,
+    ALT_HOLD_S,
+    ENV_CONFIGS,
+    EVAL_SEED,
+    evaluate_discrete,
+    json_safe,
+    make_env,
+)
+from flightrl.training.config import from_dict, load_toml, to_toml
+from flightrl.training.loop import Cadence, EvalResult, Hooks, RunLoop
 
 ALGOS = ("q-table", "model-vi", "dqn")
-ENV_CONFIGS = {"flightrl/QuadAltitudeDiscrete-v0": AltitudeConfig,
-               "flightrl/QuadWaypointsDiscrete-v0": WaypointsConfig}
-EVAL_SEED = 10_000
-ALT_HOLD_S = 5.0  # altitude metric: RMS error over the last this many seconds of an episode
-ALT_BAR_M = 0.1  # the altitude-hold bar, m RMS (every eval episode)
 
 
 @dataclass
@@ -118,129 +122,23 @@ def resolve_config(path: str | None = None, overrides: dict | None = None) -> Di
     return DiscreteTrainConfig(t, env, agent)
 
 
-def make_env(env_id: str, env_cfg) -> gym.Env:
-    if env_id not in DISCRETE_ENV_IDS:
-        raise ValueError(f"unknown discrete env {env_id!r}; valid: {', '.join(DISCRETE_ENV_IDS)}")
-    return gym.make(env_id, config=env_cfg).unwrapped
-
-
-# --------------------------------------------------------------------------------- evaluation
-def evaluate_discrete(policy, env_id: str, env_cfg, episodes: int = 10, seed: int = EVAL_SEED) -> dict:
-    """Fly `episodes` episodes (seeds seed + i) with the deterministic `policy(obs) -> action`.
-
-    Returns {success_rate, crash_rate, mean_return, episodes: [...], and per task:
-    altitude: hold_rmse_m (mean), hold_rmse_worst_m (each episode's RMS altitude error over its
-    last ALT_HOLD_S s); waypoints: waypoints_reached (mean), time_to_complete_s (mean of the
-    successful episodes)}. Success: altitude: no crash and hold RMS <= ALT_BAR_M; waypoints:
-    the whole course flown."""
-    env = make_env(env_id, env_cfg)
-    altitude = env_id.startswith("flightrl/QuadAltitude")
-    hold_n = int(round(ALT_HOLD_S * env.config.decision_hz))
-    eps = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        ret, sq, done, info = 0.0, [], False, {}
-        while not done:
-            obs, r, term, trunc, info = env.step(policy(obs))
-            ret += r
-            if altitude:
-                sq.append(info["alt_sq_error"])
-            done = term or trunc
-        crashed = bool(term) and info["termination"] != "course complete"
-        ep = {"seed": seed + i, "return": ret, "steps": env.step_index, "crashed": crashed,
-              "reason": info["termination"]}
-        if altitude:
-            rmse = math.sqrt(float(np.mean(sq[-hold_n:]))) if not crashed else math.inf
-            ep.update(hold_rmse_m=rmse, success=not crashed and rmse <= ALT_BAR_M)
-        else:
-            ep.update(success=bool(info["success"]), waypoints_reached=info["waypoints_reached"],
-                      time_s=info["t"])
-        eps.append(ep)
-    env.close()
-    out = {"episodes_n": episodes, "success_rate": float(np.mean([e["success"] for e in eps])),
-           "crash_rate": float(np.mean([e["crashed"] for e in eps])),
-           "mean_return": float(np.mean([e["return"] for e in eps]))}
-    if altitude:
-        r = [e["hold_rmse_m"] for e in eps]
-        out.update(hold_rmse_m=float(np.mean(r)), hold_rmse_worst_m=float(np.max(r)))
-    else:
-        ok = [e["time_s"] for e in eps if e["success"]]
-        out.update(waypoints_reached=float(np.mean([e["waypoints_reached"] for e in eps])),
-                   time_to_complete_s=float(np.mean(ok)) if ok else None)
-    out["episodes"] = eps
-    return out
-
-
 def _score(ev: dict) -> float:
     """Higher is better: success rate, then (altitude) low error or (waypoints) return."""
     tie = -ev["hold_rmse_m"] if "hold_rmse_m" in ev else 0.01 * ev["mean_return"]
     return 10.0 * ev["success_rate"] + (tie if math.isfinite(tie) else -1e3)
 
 
-# ----------------------------------------------------------------------------------- policies
-class TablePolicy:
-    """The deterministic argmax controller of a Q-table: `policy(obs) -> action index`."""
-
-    def __init__(self, q: np.ndarray, extra: dict | None = None):
-        self.q, self.extra = np.asarray(q), extra or {}
-
-    def __call__(self, x) -> int:
-        return int(np.argmax(self.q[int(x)]))
-
-
-def load_discrete_policy(path: str | Path):
-    """A saved discrete controller (policy.npz from q-table / model-vi, policy.pt from dqn) with
-    `.extra` holding env_id and env config. ValueError if the file is neither."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such policy file")
-    if path.suffix == ".npz":
-        table, extra, _ = QTable.load(path)
-        return TablePolicy(table.q, extra)
-    return load_dqn_policy(path)
-
-
-def is_discrete_policy(path: str | Path) -> bool:
-    """True for a q-table / model-vi / dqn policy file (what `flightrl eval` routes here)."""
-    path = Path(path)
-    if not path.is_file():
-        return False
-    if path.suffix == ".npz":  # a Q-table file states its format (read without pickle)
-        from flightrl.agents.qtable import QTABLE_FORMAT
-
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                return "format" in f.files and str(f["format"]) == QTABLE_FORMAT
-        except Exception:
-            return False
-    if path.suffix != ".pt":
-        return False
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:
-        return False
-    from flightrl.agents.dqn import DQN_POLICY_FORMAT
-
-    return isinstance(payload, dict) and payload.get("format") == DQN_POLICY_FORMAT
-
-
-def policy_env(policy) -> tuple[str, object]:
-    """(env id, env config) stored in a discrete policy file."""
-    extra = getattr(policy, "extra", {}) or {}
-    env_id = extra.get("env_id")
-    if env_id not in ENV_CONFIGS:
-        raise ValueError(f"policy file names no known discrete env (env_id={env_id!r})")
-    return env_id, from_dict(ENV_CONFIGS[env_id], extra.get("env", {}), "env")
-
-
 # ------------------------------------------------------------------------------------ trainer
 class DiscreteTrainer:
-    """One run of q-table, model-vi or dqn: collection, learning, evaluation, checkpoints."""
+    """One run of q-table, model-vi or dqn: collection, learning, evaluation and checkpoints, as
+    the task of a `RunLoop` (`hooks` as the loop's)."""
 
-    def __init__(self, cfg: DiscreteTrainConfig, run_dir: Path, resume: bool = False, progress: bool = True):
-        self.cfg, self.run_dir, self.resume, self.progress = cfg, run_dir, resume, progress
-        self.ckpt_dir = run_dir / "checkpoints"
-        self._stop: int | None = None
+    def __init__(self, cfg: DiscreteTrainConfig, run_dir: Path, resume: bool = False, progress: bool = True,
+                 hooks: tuple[Hooks, ...] | list[Hooks] = ()):
+        self.cfg, self.run_dir, self.resume, self.progress = cfg, Path(run_dir), resume, progress
+        self.hooks = list(hooks)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        self.loop: RunLoop | None = None
 
     def _policy_extra(self, step: int, ev: dict | None = None) -> dict:
         return {"env_id": self.cfg.train.env_id, "env": dataclasses.asdict(self.cfg.env),
@@ -248,121 +146,118 @@ class DiscreteTrainer:
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
 
     def run(self) -> dict:
-        from flightrl.training.offpolicy import MetricsLog, _progress
-
         cfg, t = self.cfg, self.cfg.train
-        torch.set_num_threads(t.torch_threads)
-        env = make_env(t.env_id, cfg.env)
-        n_actions = env.action_space.n
-        dqn = t.algo == "dqn"
+        cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every, eval_at_last_step=True)
+        with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
+                     hooks=self.hooks) as loop:
+            self.loop = loop
+            torch.set_num_threads(t.torch_threads)
+            self.env = make_env(t.env_id, cfg.env)
+            try:
+                step = self._set_up(loop)
+            except BaseException:
+                self.env.close()
+                raise
+            step = loop.run(self, step)
+            return loop.summary(step)
+
+    def _set_up(self, loop: RunLoop) -> int:
+        cfg, t, env = self.cfg, self.cfg.train, self.env
+        self.n_actions = env.action_space.n
+        self.dqn = dqn = t.algo == "dqn"
+        self.model = self.buffer = self.plan_q = None
         if dqn:
-            agent = DQN(env.observation_space.shape[0], n_actions, cfg.agent, seed=t.seed)
-            buffer = agent.make_buffer()  # buffer_size, whatever the steps: a resume loads it whole
+            self.agent = DQN(env.observation_space.shape[0], self.n_actions, cfg.agent, seed=t.seed)
+            self.buffer = self.agent.make_buffer()  # buffer_size, whatever the steps: a resume loads it whole
         else:
-            agent = QTable(env.n_states, n_actions, cfg.agent, seed=t.seed)
-            model = CountModel(env.n_states, n_actions) if t.algo == "model-vi" else None
-            plan_q = np.full_like(agent.q, cfg.agent.q_init)  # model-vi: the latest VI solution
-        step, best, episodes = 0, -math.inf, 0
+            self.agent = QTable(env.n_states, self.n_actions, cfg.agent, seed=t.seed)
+            self.model = CountModel(env.n_states, self.n_actions) if t.algo == "model-vi" else None
+            self.plan_q = np.full_like(self.agent.q, cfg.agent.q_init)  # model-vi: the latest VI solution
+        step, self.best, self.episodes = 0, -math.inf, 0
         if self.resume:
-            step, best, episodes = self._restore(agent, buffer if dqn else model)
+            step, self.best, self.episodes = self._restore(self.agent, self.buffer if dqn else self.model)
             if t.algo == "model-vi":
-                plan_q = model.solve(cfg.agent.gamma, cfg.agent.q_init, cfg.agent.vi_tol, cfg.agent.vi_max_iter)[0]
-        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
-        if not self.resume:
-            atomic.write_bytes(self.run_dir / "config.toml", cfg.to_toml().encode() + b"\n")
-        mlog = MetricsLog(self.run_dir / "metrics.jsonl")
-        if self.resume:
-            mlog.write("resume", step)
+                self.plan_q = self._solve()
+        loop.best_score = self.best
+        loop.open(None if self.resume else cfg.to_toml(), step)
         if dqn:
-            print(buffer.describe(), file=sys.stderr)
+            print(self.buffer.describe(), file=sys.stderr)
         print(f"run {self.run_dir}: {t.algo} on {t.env_id}, obs {env.observation_space}, "
-              f"{n_actions} actions, {'resuming at step ' + str(step) if step else 'from scratch'}",
+              f"{self.n_actions} actions, {'resuming at step ' + str(step) if step else 'from scratch'}",
               file=sys.stderr)
-        obs, _ = env.reset(seed=t.seed * 1_000_003 + step)
-        ep_ret, returns, last_eval = 0.0, [], {}
-        sums: dict[str, float] = {}
-        next_log = step + t.log_every
-        next_eval = (step // t.eval_every + 1) * t.eval_every
-        next_ckpt = (step // t.checkpoint_every + 1) * t.checkpoint_every
-        old = self._install_signals()  # Ctrl-C / SIGTERM: checkpoint and stop cleanly
-        bar = _progress(t.steps, step, self.progress)
-        t0, step0 = time.perf_counter(), step
-        try:
-            while step < t.steps and self._stop is None:
-                if t.algo == "model-vi" and agent.rng.random() >= agent.epsilon(step):
-                    u = int(np.argmax(plan_q[obs]))  # epsilon-greedy on the planned table
-                    agent.env_step = step
-                elif t.algo == "model-vi":
-                    u = int(agent.rng.integers(n_actions))
-                else:
-                    u = agent.explore(obs, step)
-                nxt, r, term, trunc, info = env.step(u)
-                if dqn:
-                    buffer.add(obs, np.float32(u), r, nxt, term, trunc)
-                    m = agent.train_step(buffer, step + 1)
-                    if m and step + 1 >= next_log:
-                        sums.update({k: float(v) for k, v in m.items()})
-                else:
-                    sums["td_abs"] = sums.get("td_abs", 0.0) + abs(agent.update(obs, u, r, nxt, term))
-                    if model is not None:
-                        model.add(obs, u, r, nxt, term)
-                        if (step + 1) % cfg.agent.plan_every == 0:
-                            plan_q = model.solve(cfg.agent.gamma, cfg.agent.q_init, cfg.agent.vi_tol,
-                                                 cfg.agent.vi_max_iter)[0]
-                obs, ep_ret = nxt, ep_ret + r
-                step += 1
-                bar.update(1)
-                if term or trunc:
-                    returns = (returns + [ep_ret])[-20:]
-                    ep_ret, episodes = 0.0, episodes + 1
-                    obs, _ = env.reset()
-                if step >= next_log:
-                    row = {"sps": (step - step0) / max(time.perf_counter() - t0, 1e-9), "episodes": episodes,
-                           "ep_return": float(np.mean(returns)) if returns else None}
-                    if dqn:
-                        row.update(sums, epsilon=agent.epsilon(step), updates=agent.n_updates)
-                    else:
-                        row.update(td_abs=sums.get("td_abs", 0.0) / t.log_every, epsilon=agent.epsilon(step),
-                                   visited=int((agent.n > 0).sum()))
-                    sums = {}
-                    next_log += t.log_every
-                    mlog.write("train", step, **row)
-                    bar.set_postfix(_postfix(row, last_eval), refresh=False)
-                if step >= next_eval or step >= t.steps:
-                    next_eval += t.eval_every
-                    if t.algo == "model-vi":
-                        plan_q = model.solve(cfg.agent.gamma, cfg.agent.q_init, cfg.agent.vi_tol,
-                                             cfg.agent.vi_max_iter)[0]
-                    last_eval, best = self._eval_round(step, best, agent, plan_q if t.algo == "model-vi" else None,
-                                                       mlog, t0)
-                    bar.set_postfix(_postfix({}, last_eval), refresh=False)
-                if step >= next_ckpt:
-                    next_ckpt += t.checkpoint_every
-                    self._checkpoint(agent, buffer if dqn else model, step, best, episodes, atomic.torch_save)
-                    mlog.write("checkpoint", step)
-        finally:
-            bar.close()
-            env.close()
-            for s, h in old.items():
-                signal.signal(s, h)
-        self._checkpoint(agent, buffer if dqn else model, step, best, episodes, atomic.torch_save)
-        mlog.write("checkpoint", step, final=True)
-        mlog.close()
-        return {"step": step, "wall_s": time.perf_counter() - t0, "interrupted": self._stop is not None,
-                "signal": self._stop, "last_eval": last_eval, "best_score": best}
+        self.obs, _ = env.reset(seed=t.seed * 1_000_003 + step)
+        self.ep_ret, self.returns = 0.0, []
+        self.sums: dict[str, float] = {}
+        return step
+
+    def _solve(self) -> np.ndarray:
+        a = self.cfg.agent
+        return self.model.solve(a.gamma, a.q_init, a.vi_tol, a.vi_max_iter)[0]
+
+    # ------------------------------------------------------------------- the loop's task
+    def advance(self, step: int) -> int:
+        t, agent, env = self.cfg.train, self.agent, self.env
+        obs = self.obs
+        if t.algo == "model-vi" and agent.rng.random() >= agent.epsilon(step):
+            u = int(np.argmax(self.plan_q[obs]))  # epsilon-greedy on the planned table
+            agent.env_step = step
+        elif t.algo == "model-vi":
+            u = int(agent.rng.integers(self.n_actions))
+        else:
+            u = agent.explore(obs, step)
+        nxt, r, term, trunc, info = env.step(u)
+        if self.dqn:
+            self.buffer.add(obs, np.float32(u), r, nxt, term, trunc)
+            m = agent.train_step(self.buffer, step + 1)
+            if m and step + 1 >= self.loop.next_log:
+                self.sums.update({k: float(v) for k, v in m.items()})
+        else:
+            self.sums["td_abs"] = self.sums.get("td_abs", 0.0) + abs(agent.update(obs, u, r, nxt, term))
+            if self.model is not None:
+                self.model.add(obs, u, r, nxt, term)
+                if (step + 1) % self.cfg.agent.plan_every == 0:
+                    self.plan_q = self._solve()
+        self.obs, self.ep_ret = nxt, self.ep_ret + r
+        if term or trunc:
+            self.returns = (self.returns + [self.ep_ret])[-20:]
+            self.ep_ret, self.episodes = 0.0, self.episodes + 1
+            self.obs, _ = env.reset()
+        return 1
+
+    def train_row(self, step: int) -> dict:
+        agent, t = self.agent, self.cfg.train
+        row = {"sps": (step - self.loop.start_step) / max(self.loop.elapsed(), 1e-9), "episodes": self.episodes,
+               "ep_return": float(np.mean(self.returns)) if self.returns else None}
+        if self.dqn:
+            row.update(self.sums, epsilon=agent.epsilon(step), updates=agent.n_updates)
+        else:
+            row.update(td_abs=self.sums.get("td_abs", 0.0) / t.log_every, epsilon=agent.epsilon(step),
+                       visited=int((agent.n > 0).sum()))
+        self.sums = {}
+        return row
+
+    def evaluate(self, step: int) -> EvalResult:
+        if self.cfg.train.algo == "model-vi":
+            self.plan_q = self._solve()
+        row = self._eval_round(step, self.plan_q if self.cfg.train.algo == "model-vi" else None)
+        return EvalResult(row, [row], self.best)
+
+    def checkpoint(self, step: int) -> None:
+        self._checkpoint(self.agent, self.buffer if self.dqn else self.model, step, self.best,
+                         self.episodes, atomic.torch_save)
+
+    def postfix(self, row: dict, ev: dict) -> dict:
+        return _postfix(row, ev)
+
+    def stop(self, clean: bool) -> None:
+        self.env.close()
+
+    def final_eval(self, stopped: bool) -> bool:
+        return False  # the loop evaluated at the last step
 
     # -------------------------------------------------------------------------------- pieces
-    def _install_signals(self) -> dict:
-        old = {}
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                old[s] = signal.signal(s, lambda n, f: setattr(self, "_stop", n))
-            except ValueError:  # not the main thread (e.g. a sweep's trial)
-                pass
-        return old
-
-    def _eval_round(self, step, best, agent, plan_q, mlog, t0) -> tuple[dict, float]:
-        cfg, t = self.cfg, self.cfg.train
+    def _eval_round(self, step: int, plan_q) -> dict:
+        cfg, t, agent = self.cfg, self.cfg.train, self.agent
         if t.algo == "dqn":
             policy, suffix = agent.greedy, ".pt"
         else:
@@ -372,12 +267,12 @@ class DiscreteTrainer:
         row = {k: v for k, v in ev.items() if k != "episodes"}
         if plan_q is not None:  # model-vi vs Q-learning on the same data
             row.update(_table_gap(plan_q, agent.q, agent.n))
-        mlog.write("eval", step, wall_s=round(time.perf_counter() - t0, 1), **row)
+        self.loop.log.write("eval", step, wall_s=round(self.loop.elapsed(), 1), **row)
         self._save_policy(agent, plan_q, self.run_dir / f"policy_last{suffix}", step, ev)
-        if _score(ev) > best:
-            best = _score(ev)
+        if _score(ev) > self.best:
+            self.best = _score(ev)
             self._save_policy(agent, plan_q, self.run_dir / f"policy{suffix}", step, ev)
-        return row, best
+        return row
 
     def _save_policy(self, agent, plan_q, path: Path, step: int, ev: dict) -> None:
         extra = self._policy_extra(step, ev)
@@ -433,19 +328,6 @@ def _table_gap(q_plan: np.ndarray, q_learn: np.ndarray, n: np.ndarray) -> dict:
             "greedy_agree": float(agree.mean()), "visited_pairs": int(seen.sum())}
 
 
-def json_safe(v):
-    """A copy with inf / nan (a crashed episode's RMSE) as None, so the JSON is strict."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [json_safe(x) for x in v]
-    if isinstance(v, np.generic):
-        return json_safe(v.item())
-    return v
-
-
 def _postfix(row: dict, ev: dict) -> dict:
     out = {}
     if row.get("ep_return") is not None:
@@ -457,7 +339,7 @@ def _postfix(row: dict, ev: dict) -> dict:
     return out
 
 
-# ------------------------------------------------------------------------------------- CLI glue
+# ----------------------------------------------------------------------------------- entry
 def train(config: str | None = None, run: str | None = None, resume: str | None = None,
           overrides: dict | None = None, progress: bool = True) -> dict:
     """Train (or resume) a discrete-control run; the `flightrl train` entry for ALGOS."""
@@ -483,25 +365,3 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
           f"{summary['wall_s']:.0f} s; last eval: success {ev.get('success_rate', 0):.0%}; "
           f"policy: {run_dir / name}", file=sys.stderr)
     return summary
-
-
-def eval_cli(policy_path: str, episodes: int, seed: int, out: Path | None) -> int:
-    """`flightrl eval --policy` for a discrete policy: a table on the terminal and eval.json."""
-    policy = load_discrete_policy(policy_path)
-    env_id, env_cfg = policy_env(policy)
-    t0 = time.perf_counter()
-    ev = evaluate_discrete(policy, env_id, env_cfg, episodes, seed)
-    print(f"{env_id}, {policy_path} ({policy.extra.get('algo', '?')} at step {policy.extra.get('step', '?')}), "
-          f"{episodes} episodes from seed {seed}, deterministic argmax controller")
-    keys = [k for k in ev if k != "episodes"]
-    for k in keys:
-        v = ev[k]
-        print(f"  {k:20s} {v:.4g}" if isinstance(v, float) else f"  {k:20s} {v}")
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-
-        doc = {"schema": "flightrl.eval-discrete/1", "policy": str(policy_path), "env_id": env_id,
-               "env": dataclasses.asdict(env_cfg), "seed": seed, "wall_s": time.perf_counter() - t0, **ev}
-        atomic.write_bytes(out / "eval.json", json.dumps(json_safe(doc), indent=1).encode())
-        print(f"results: {out / 'eval.json'}")
-    return 0

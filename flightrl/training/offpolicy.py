@@ -1,20 +1,19 @@
-"""`flightrl train`: off-policy training (DDPG / TD3) with checkpoints, resume and evaluation.
+"""Off-policy training (DDPG / TD3) with checkpoints, resume and evaluation: `flightrl train`.
 
-    flightrl train [--config FILE.toml] [--aircraft A] [--manoeuvre SPEC] [--algo ddpg|td3]
-                   [--steps N] [--seed S] [--envs N] [--run NAME] [--resume RUN_DIR]
-                   [--rerun off|save|serve|connect]
-
-With no flags it trains the embedded default: a quadrotor hover policy (`DEFAULT_CONFIG`).
+With no config it trains the embedded default: a quadrotor hover policy (`DEFAULT_CONFIG`).
 The run directory `logs/<run>/` holds:
 
     config.toml       the full resolved config
     metrics.jsonl     one JSON object per line: kind "train" (losses, Q, TD error, reward terms,
-                      steps/s), "eval" (eval metrics), "checkpoint"
+                      steps/s), "eval" (eval metrics), "checkpoint", "resume"
     checkpoints/      last.pt (agent: networks, targets, optimisers, RNG states, step counter) and
                       buffer-<step>.npz (the replay buffer), written atomically
     policy.pt         the best policy by evaluation (actor + observation spec), for `flightrl eval`
     policy_last.pt    the latest policy
     eval/             evaluation flight logs and recordings
+
+The loop itself (signals, the run directory, metrics.jsonl, the progress bar, the
+eval and checkpoint cadence) is `flightrl.training.loop.RunLoop`; `Trainer` is its task.
 
 Collection (`flightrl.training.collector`) runs in one worker process by default: it explores with a
 shared copy of the actor, steps the `envs` environments (same-step autoreset, so the real final
@@ -24,14 +23,11 @@ learner updates in the main process: collection and learning overlap, one core e
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 import os
 import signal
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,9 +36,16 @@ import torch
 
 from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
+from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 from flightrl.training.collector import Collector
 from flightrl.training.config import load_toml, merge, to_toml
-from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
+from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.training.offpolicy's before the loop had its module)
+    Cadence,
+    EvalResult,
+    Hooks,
+    MetricsLog,
+    RunLoop,
+)
 
 
 @dataclass
@@ -149,24 +152,9 @@ def policy_env_settings(env: EnvConfig) -> dict:
     return {k: getattr(env, k) for k in keys}
 
 
-# ------------------------------------------------------------------------------------ files
-def _sweep_temp_files(*dirs: Path) -> None:
-    """Remove `*.tmp<pid>` files left by a killed process (never read: resume uses final names)."""
-    for d in dirs:
-        for p in d.glob("*.tmp[0-9]*"):
-            pid = p.name.rpartition(".tmp")[2]
-            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-                p.unlink(missing_ok=True)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
+# ------------------------------------------------------------------------------ checkpoints
+CHECKPOINT_FORMAT = "flightrl-checkpoint-v1"
+_CHECKPOINT_KEYS = ("step", "best", "episodes", "agent", "buffer_file", "buffer_capacity", "obs_layout")
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -185,58 +173,6 @@ def load_checkpoint(path: Path) -> dict:
     return ckpt
 
 
-_CHECKPOINT_KEYS = ("step", "best", "episodes", "agent", "buffer_file", "buffer_capacity", "obs_layout")
-
-
-CHECKPOINT_FORMAT = "flightrl-checkpoint-v1"
-
-
-def _drop_torn_line(path: Path) -> None:
-    """Cut a file back to its last newline (a line cut short by a full disk is dropped)."""
-    with open(path, "rb+") as f:
-        end = f.seek(0, os.SEEK_END)
-        if end == 0:
-            return
-        f.seek(end - 1)
-        if f.read(1) == b"\n":
-            return
-        pos = end
-        while pos > 0:
-            start = max(0, pos - 65536)
-            f.seek(start)
-            i = f.read(pos - start).rfind(b"\n")
-            if i >= 0:
-                f.truncate(start + i + 1)
-                return
-            pos = start
-        f.truncate(0)
-
-
-class MetricsLog:
-    """Append-only metrics.jsonl; each line is written and flushed whole, so a kill loses nothing.
-
-    A torn last line (a write cut short by a full disk) is dropped when the log is reopened, so
-    every line of a file no process is writing parses. After a resume, a "resume" row marks where
-    the steps restart (rows just before it, past its step, are from steps lost with the kill)."""
-
-    def __init__(self, path: Path):
-        self.path = path
-        if path.is_file():
-            _drop_torn_line(path)
-        self.f = open(path, "a", buffering=1)
-
-    def write(self, kind: str, step: int, **values) -> None:
-        row = {"kind": kind, "step": step, "time": round(time.time(), 3), **values}
-        try:
-            self.f.write(json.dumps(row, default=float) + "\n")
-            self.f.flush()
-        except OSError as e:
-            raise OSError(f"cannot write {self.path}: {e.strerror or e}") from None
-
-    def close(self) -> None:
-        self.f.close()
-
-
 # ----------------------------------------------------------------------------------- trainer
 def make_env_fn(env_cfg: EnvConfig):
     parent = os.getpid()
@@ -250,34 +186,56 @@ def make_env_fn(env_cfg: EnvConfig):
     return fn
 
 
+def eval_score(ev: dict) -> float:
+    """Higher is better: success rate first, then low position error (m)."""
+    return 10.0 * ev.get("success_rate", 0.0) - ev.get("pos_rmse_m", 1e9)
+
+
 class Trainer:
-    """One training run: collection, learning, evaluation, checkpoints."""
+    """One training run: collection, learning, evaluation and checkpoints, as the task of a
+    `RunLoop`. `hooks` (`flightrl.training.loop.Hooks`) see every evaluation and can stop the
+    run."""
 
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool = False,
-                 rerun: str = "off", rerun_url: str | None = None, progress: bool = True):
+                 rerun: str = "off", rerun_url: str | None = None, progress: bool = True,
+                 hooks: tuple[Hooks, ...] | list[Hooks] = ()):
         self.cfg = cfg
-        self.run_dir = run_dir
+        self.run_dir = Path(run_dir)
         self.resume = resume
         self.rerun, self.rerun_url = rerun, rerun_url
         self.progress = progress
-        self.ckpt_dir = run_dir / "checkpoints"
-        self._stop_signal: int | None = None
+        self.hooks = list(hooks)
+        self.ckpt_dir = self.run_dir / "checkpoints"
         self.sink = None  # a RerunSink for eval episodes when rerun != "off"
+        self.loop: RunLoop | None = None
+        self.collector: Collector | None = None
+        self._collecting = False
 
     # ------------------------------------------------------------------------------ set-up
-    def _prepare_dir(self) -> None:
-        try:
-            self.ckpt_dir.mkdir(parents=True, exist_ok=True)
-            probe = self.run_dir / ".write-test"
-            probe.write_bytes(b"")
-            probe.unlink()
-        except OSError as e:
-            raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
-        _sweep_temp_files(self.run_dir, self.ckpt_dir)
-        if not self.resume:
-            atomic.write_bytes(self.run_dir / "config.toml", to_toml(self.cfg).encode() + b"\n")
-
     def run(self) -> dict:
+        t = self.cfg.train
+        cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every)
+        with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
+                     hooks=self.hooks) as loop:
+            self.loop = loop
+            step = self._set_up(loop)
+            self.collector = Collector([make_env_fn(self.cfg.env) for _ in range(t.envs)], self.agent,
+                                       self.buffer, t.env_workers)
+            self._collecting = True
+            try:
+                self._apply_curriculum(step)
+                # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
+                self.collector.reset([t.seed * 1_000_003 + step + i for i in range(t.envs)])
+            except BaseException:
+                self.stop(clean=False)
+                raise
+            step = loop.run(self, step)
+            if self.sink is not None:
+                self.sink.close()
+            return loop.summary(step)
+
+    def _set_up(self, loop: RunLoop) -> int:
+        """Agent, buffer (restored on a resume), run directory and log; returns the first step."""
         cfg, t = self.cfg, self.cfg.train
         torch.set_num_threads(t.torch_threads)
         probe = FlightEnv(config=cfg.env)
@@ -300,14 +258,12 @@ class Trainer:
 
             n_prefill = prefill_buffer(buffer, t.prefill, cfg.env)
             print(f"prefill: {n_prefill:,} transitions from {t.prefill}", file=sys.stderr)
-        step, best, episodes = 0, -math.inf, 0
+        step, self.best, self.episodes = 0, -math.inf, 0
         if ckpt:
-            step, best, episodes = self._restore(ckpt, agent, buffer)
+            step, self.best, self.episodes = self._restore(ckpt, agent, buffer)
         self.agent, self.buffer = agent, buffer
-        self._prepare_dir()  # after every check above: a refused config leaves no run directory
-        mlog = MetricsLog(self.run_dir / "metrics.jsonl")
-        if ckpt:
-            mlog.write("resume", step)
+        # After every check above: a refused config leaves no run directory.
+        loop.open(None if self.resume else to_toml(cfg), step)
         if self.rerun != "off":
             from flightrl.viz.rerun import RerunSink
 
@@ -315,95 +271,81 @@ class Trainer:
         print(buffer.describe(), file=sys.stderr)
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
               f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
+        self._metrics = None
+        self._returns: list[float] = []
+        return step
 
-        collector = Collector([make_env_fn(cfg.env) for _ in range(t.envs)], agent, buffer,
-                              t.env_workers)
-        self._apply_curriculum(collector, step)
-        # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
-        collector.reset([t.seed * 1_000_003 + step + i for i in range(t.envs)])
-        recent_returns: list[float] = []
-        last_eval: dict = {}
-        old_handlers = self._install_signals()
-        bar = _progress(t.steps, step, self.progress)
-        t_start, step_start = time.perf_counter(), step
-        next_ckpt = (step // t.checkpoint_every + 1) * t.checkpoint_every
-        next_eval = (step // t.eval_every + 1) * t.eval_every
-        next_log = step + t.log_every
-        metrics = None
+    # ------------------------------------------------------------------- the loop's task
+    def advance(self, step: int) -> int:
+        self.collector.start(step)  # explores with the actor as it is before these updates
+        self._metrics = self.agent.train_step(self.buffer, step) or self._metrics  # overlaps with collection
+        for ret in self.collector.finish():
+            self._returns = (self._returns + [ret])[-20:]
+            self.episodes += 1
+        return self.cfg.train.envs
+
+    def train_row(self, step: int) -> dict:
+        elapsed = self.loop.elapsed()
+        row = {k: float(v) for k, v in (self._metrics or {}).items()}
+        row.update({f"reward_{k}": v for k, v in self.collector.drain_reward_terms().items()})
+        row.update(sps=(step - self.loop.start_step) / max(elapsed, 1e-9), episodes=self.episodes,
+                   sigma=self.agent.sigma(step), updates=self.agent.n_updates,
+                   ep_return=float(np.mean(self._returns)) if self._returns else None)
+        self._apply_curriculum(step)
+        return row
+
+    def evaluate(self, step: int) -> EvalResult:
+        """Evaluate the online actor and its Polyak-averaged target; keep the better as
+        `policy.pt` when it beats the best so far. The round's metrics are the online actor's."""
+        agent, log = self.agent, self.loop.log
+        wall = self.loop.elapsed()
+        evals = {}
+        for which, net in (("online", agent.actor), ("target", agent.actor_target)):
+            evals[which] = ev = self._evaluate(step, net)
+            log.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
+        agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]))
+        which = max(evals, key=lambda k: eval_score(evals[k]))
+        if eval_score(evals[which]) > self.best:
+            self.best = eval_score(evals[which])
+            agent.save_policy(self.run_dir / "policy.pt",
+                              self._policy_extra(step, evals[which], actor=which),
+                              target=which == "target")
+        return EvalResult(evals["online"], [evals["online"], evals["target"]], self.best)
+
+    def checkpoint(self, step: int) -> None:
+        if self._collecting:
+            self.collector.sync_agent()
+        self._checkpoint(self.agent, self.buffer, step, self.best, self.episodes)
+
+    def postfix(self, row: dict, ev: dict) -> dict:
+        return _postfix(row, ev)
+
+    def stop(self, clean: bool) -> None:
+        """Close collection; a clean stop first fetches the collector's exploration state."""
+        if not self._collecting:
+            return
         try:
-            while step < t.steps and self._stop_signal is None:
-                collector.start(step)  # explores with the actor as it is before these updates
-                metrics = agent.train_step(buffer, step) or metrics  # overlaps with collection
-                for ret in collector.finish():
-                    recent_returns = (recent_returns + [ret])[-20:]
-                    episodes += 1
-                step += t.envs
-                bar.update(t.envs)
-                if step >= next_log:
-                    next_log += t.log_every
-                    elapsed = time.perf_counter() - t_start
-                    row = {k: float(v) for k, v in (metrics or {}).items()}
-                    row.update({f"reward_{k}": v for k, v in collector.drain_reward_terms().items()})
-                    row.update(sps=(step - step_start) / max(elapsed, 1e-9), episodes=episodes,
-                               sigma=agent.sigma(step), updates=agent.n_updates,
-                               ep_return=float(np.mean(recent_returns)) if recent_returns else None)
-                    mlog.write("train", step, **row)
-                    bar.set_postfix(_postfix(row, last_eval), refresh=False)
-                    self._apply_curriculum(collector, step)
-                if step >= next_eval:
-                    next_eval += t.eval_every
-                    last_eval, best = self._eval_round(step, best, t_start, mlog)
-                    bar.set_postfix(_postfix({}, last_eval), refresh=False)
-                if step >= next_ckpt:
-                    next_ckpt += t.checkpoint_every
-                    collector.sync_agent()
-                    self._checkpoint(agent, buffer, step, best, episodes)
-                    mlog.write("checkpoint", step)
-            collector.sync_agent()
+            if clean:
+                self.collector.sync_agent()
         finally:
-            bar.close()
-            collector.close()
-            self._restore_signals(old_handlers)
-        self._checkpoint(agent, buffer, step, best, episodes)
-        mlog.write("checkpoint", step, final=True)
-        if not (self.run_dir / "policy.pt").exists() or self._stop_signal is None:
-            last_eval, best = self._eval_round(step, best, t_start, mlog)
-        mlog.close()
-        if self.sink is not None:
-            self.sink.close()
-        wall = time.perf_counter() - t_start
-        return {"step": step, "wall_s": wall, "interrupted": self._stop_signal is not None,
-                "signal": self._stop_signal, "last_eval": last_eval, "best_score": best}
+            self._collecting = False
+            self.collector.close()
+
+    def final_eval(self, stopped: bool) -> bool:
+        """Always, unless a stopped run already has a policy.pt."""
+        return not stopped or not (self.run_dir / "policy.pt").exists()
 
     # ---------------------------------------------------------------------------- pieces
-    def _apply_curriculum(self, collector: Collector, step: int) -> None:
+    def _apply_curriculum(self, step: int) -> None:
         t = self.cfg.train
         if t.curriculum_steps <= 0:
             return
         frac = min(1.0, step / t.curriculum_steps)
         scale = t.curriculum_start + (1.0 - t.curriculum_start) * frac
-        collector.call("set_init_scale", scale)
+        self.collector.call("set_init_scale", scale)
         if t.curriculum_pos_weight > 0:
             w0 = self.cfg.env.reward.pos
-            collector.call("set_reward_weight", "pos", w0 + (t.curriculum_pos_weight - w0) * frac)
-
-    def _eval_round(self, step: int, best: float, t_start: float, mlog: MetricsLog) -> tuple[dict, float]:
-        """Evaluate the online actor and its Polyak-averaged target; keep the better as
-        `policy.pt` when it beats the best so far. Returns (the online actor's eval, best)."""
-        agent = self.agent
-        wall = time.perf_counter() - t_start
-        evals = {}
-        for which, net in (("online", agent.actor), ("target", agent.actor_target)):
-            evals[which] = ev = self._evaluate(step, net)
-            mlog.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
-        agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]))
-        which = max(evals, key=lambda k: _score(evals[k]))
-        if _score(evals[which]) > best:
-            best = _score(evals[which])
-            agent.save_policy(self.run_dir / "policy.pt",
-                              self._policy_extra(step, evals[which], actor=which),
-                              target=which == "target")
-        return evals["online"], best
+            self.collector.call("set_reward_weight", "pos", w0 + (t.curriculum_pos_weight - w0) * frac)
 
     def _policy_extra(self, step: int, ev: dict | None = None, actor: str = "online") -> dict:
         e = self.cfg.env
@@ -499,28 +441,6 @@ class Trainer:
         print(f"restored {restored} from {path} at step {ckpt['step']}", file=sys.stderr)
         return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
 
-    def _install_signals(self):
-        def handler(signum, frame):
-            self._stop_signal = signum
-
-        old = {}
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                old[s] = signal.signal(s, handler)
-            except ValueError:  # not the main thread
-                pass
-        return old
-
-    @staticmethod
-    def _restore_signals(old) -> None:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
-def _score(ev: dict) -> float:
-    """Higher is better: success rate first, then low position error (m)."""
-    return 10.0 * ev.get("success_rate", 0.0) - ev.get("pos_rmse_m", 1e9)
-
 
 def _postfix(row: dict, ev: dict) -> dict:
     out = {}
@@ -532,19 +452,15 @@ def _postfix(row: dict, ev: dict) -> dict:
     return out
 
 
-def _progress(total: int, initial: int, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
-                disable=not enabled, smoothing=0.05, file=sys.stderr)
+# ------------------------------------------------------------------------------- entry point
+DISCRETE_ALGOS = ("q-table", "model-vi", "dqn")  # the discrete-control trainer's (flightrl.training.discrete)
 
 
-# --------------------------------------------------------------------------------------- CLI
 def train(config: str | None = None, run: str | None = None, resume: str | None = None,
           overrides: dict | None = None, rerun: str = "off", rerun_url: str | None = None,
           progress: bool = True) -> dict:
     """Train from a config (or resume a run directory). Returns a summary dict."""
-    if _discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn: flightrl.training.discrete
+    if is_discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn
         from flightrl.training.discrete import train as train_discrete
 
         return train_discrete(config, run, resume, overrides, progress)
@@ -573,10 +489,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
     return summary
 
 
-DISCRETE_ALGOS = ("q-table", "model-vi", "dqn")  # the discrete-control trainer's (issue 9)
-
-
-def _discrete_algo(config: str | None, resume: str | None, overrides: dict | None) -> bool:
+def is_discrete_algo(config: str | None, resume: str | None, overrides: dict | None) -> bool:
     """Whether train.algo (a flag, else the config file, else the resumed run's) is discrete."""
     def algo_of(cfg) -> object:  # malformed sections are resolve_config's to report
         section = cfg.get("train") if isinstance(cfg, dict) else None
@@ -587,55 +500,3 @@ def _discrete_algo(config: str | None, resume: str | None, overrides: dict | Non
     if algo is None and path and Path(path).is_file():
         algo = algo_of(load_toml(path))
     return isinstance(algo, str) and algo in DISCRETE_ALGOS
-
-
-def register_cli(sub) -> None:
-    p = sub.add_parser("train", help="train a policy (DDPG/TD3); no flags = quadrotor hover",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", metavar="FILE.toml", help="TOML config ([train], [env], [agent])")
-    p.add_argument("--aircraft", help="aircraft name (env.aircraft)")
-    p.add_argument("--manoeuvre", metavar="SPEC", help="manoeuvre spec or CSV (env.manoeuvre)")
-    p.add_argument("--wind", metavar="SPEC", help="wind spec (env.wind)")
-    p.add_argument("--algo", choices=sorted(PRESETS) + list(DISCRETE_ALGOS),
-                   help="ddpg or td3 preset, or a discrete-control algo: q-table, model-vi, dqn "
-                        "(train.algo; see flightrl/training/discrete.py)")
-    p.add_argument("--env", metavar="ID", help="with q-table | model-vi | dqn: the env id, "
-                   "flightrl/QuadAltitudeDiscrete-v0 (default) or flightrl/QuadWaypointsDiscrete-v0")
-    p.add_argument("--steps", type=int, help="env steps to train (train.steps)")
-    p.add_argument("--seed", type=int, help="seed of torch, numpy and the envs (train.seed)")
-    p.add_argument("--envs", type=int, help="parallel environments (train.envs)")
-    p.add_argument("--run", help="run name: output goes to logs/<run>/")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--prefill", metavar="DIR", help="flight logs (directory or glob) to load "
-                   "into the replay buffer first (train.prefill)")
-    from flightrl.cli import add_rerun_args
-
-    add_rerun_args(p)
-    p.set_defaults(func=_cmd_train)
-
-
-def _cmd_train(args) -> int:
-    env = {k: v for k, v in (("aircraft", args.aircraft), ("manoeuvre", args.manoeuvre),
-                             ("wind", args.wind)) if v is not None}
-    train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
-                                 ("envs", args.envs)) if v is not None}
-    if args.prefill:  # --prefill (flightrl.logs.replay)
-        train_o["prefill"] = args.prefill
-    if _discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
-        for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),
-                            ("--rerun", None if args.rerun == "off" else args.rerun)):
-            if value is not None:
-                raise ValueError(f"{flag} is not used by the discrete-control algos (q-table, model-vi, dqn)")
-        train_o.pop("envs", None)
-        if args.env:
-            train_o["env_id"] = args.env
-    elif args.env:
-        raise ValueError(f"--env is for --algo q-table | model-vi | dqn; {args.algo or 'ddpg/td3'} "
-                         "trains FlightEnv tasks (use --aircraft and --manoeuvre)")
-    overrides = {k: v for k, v in (("env", env), ("train", train_o)) if v}
-    summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
-                    rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress)
-    if summary["interrupted"]:
-        return 130 if summary["signal"] == signal.SIGINT else 0
-    return 0

@@ -65,7 +65,6 @@ file system every node sees (trials write their run directories where they run).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import itertools
 import json
@@ -83,12 +82,8 @@ import numpy as np
 
 from flightrl import atomic
 from flightrl.training.config import load_toml, merge
-from flightrl.training.offpolicy import (
-    TrainConfig,
-    Trainer,
-    _score,
-    resolve_config,
-)
+from flightrl.training.loop import EvalResult, Hooks
+from flightrl.training.offpolicy import TrainConfig, Trainer, eval_score, resolve_config
 
 SCHEMA = "flightrl.sweep/1"
 # Eval metrics the bar and the scheduler can use, and which way is better.
@@ -401,10 +396,10 @@ def trial_summary(run_dir: Path, bar: dict[str, float]) -> dict:
     reached = next((e for e in evals if at_bar(e, bar)), None)
     by_step: dict[int, dict] = {}
     for e in evals:  # the better actor per evaluation step
-        if e["step"] not in by_step or _score(e) > _score(by_step[e["step"]]):
+        if e["step"] not in by_step or eval_score(e) > eval_score(by_step[e["step"]]):
             by_step[e["step"]] = e
     final = by_step[max(by_step)] if by_step else None
-    best = max(by_step.values(), key=_score) if by_step else None
+    best = max(by_step.values(), key=eval_score) if by_step else None
     keep = ("success_rate", "crash_rate", "pos_rmse_m", "pos_rmse_worst_m", "pos_max_m",
             "att_rms_deg", "step", "actor")
     return {
@@ -414,7 +409,7 @@ def trial_summary(run_dir: Path, bar: dict[str, float]) -> dict:
         "bar_time_s": reached["train_s"] if reached else None,
         "final_eval": {k: final.get(k) for k in keep} if final else None,
         "best_eval": {k: best.get(k) for k in keep} if best else None,
-        "best_score": _score(best) if best else None,
+        "best_score": eval_score(best) if best else None,
         "policy": str(run_dir / "policy.pt") if (run_dir / "policy.pt").is_file() else None,
     }
 
@@ -514,8 +509,7 @@ def write_results(sweep: Sweep, failed: dict[str, str] | None = None) -> dict:
     res["failed"] = dict(failed or {})
     d = sweep.dir
     if res["best"]:
-        shutil.copyfile(res["best"]["policy"], d / ".best_policy.pt.tmp")
-        os.replace(d / ".best_policy.pt.tmp", d / "best_policy.pt")
+        atomic.copy(res["best"]["policy"], d / "best_policy.pt")
         res["best"]["exported"] = str(d / "best_policy.pt")
     atomic.write_bytes(d / "results.json", (json.dumps(res, indent=1) + "\n").encode())
     atomic.write_bytes(d / "results.md", format_results(res, markdown=True).encode())
@@ -523,28 +517,30 @@ def write_results(sweep: Sweep, failed: dict[str, str] | None = None) -> dict:
 
 
 # ------------------------------------------------------------------------------ the trials
-class _ReportingTrainer(Trainer):
-    """A Trainer that reports each evaluation to Tune and can stop at the bar."""
+class TrialReporter(Hooks):
+    """The run-loop hooks of a sweep trial: every evaluation goes to `report(step, metrics)`
+    (the better of the round's actors, with its score, the best score so far and whether the
+    bar was reached), and the trial stops at its first evaluation at the bar if `stop_at_bar`."""
 
-    def __init__(self, *args, bar: dict, stop_at_bar: bool, report, **kwargs):
-        super().__init__(*args, **kwargs)
+    def __init__(self, bar: dict, stop_at_bar: bool, report):
         self.bar, self.stop_at_bar, self.report = bar, stop_at_bar, report
         self.reached_bar = False
         self._last_reported = -1
 
-    def _eval_round(self, step, best, t_start, mlog):
-        ev, best = super()._eval_round(step, best, t_start, mlog)
-        if step > self._last_reported:  # the final round repeats the last step's evaluation
-            self._last_reported = step
-            rows = [r for r in _read_rows(self.run_dir)[-2:] if r["kind"] == "eval" and r["step"] == step]
-            better = max(rows or [ev], key=_score)
-            self.reached_bar = self.reached_bar or any(at_bar(r, self.bar) for r in rows or [ev])
-            self.report(step, {**{k: v for k, v in better.items() if k in METRICS},
-                               "score": _score(better), "best_score": best,
-                               "bar_reached": self.reached_bar})
-            if self.reached_bar and self.stop_at_bar:
-                self._stop_signal = -1  # leave the loop: checkpoint, no more evaluation
-        return ev, best
+    def on_eval(self, step: int, result: EvalResult) -> None:
+        if step <= self._last_reported:  # the final round repeats the last step's evaluation
+            return
+        self._last_reported = step
+        candidates = result.candidates or [result.metrics]
+        better = max(candidates, key=eval_score)
+        self.reached_bar = self.reached_bar or any(at_bar(r, self.bar) for r in candidates)
+        self.report(step, {**{k: v for k, v in better.items() if k in METRICS},
+                           "score": eval_score(better), "best_score": result.best_score,
+                           "bar_reached": self.reached_bar})
+
+    def should_stop(self) -> bool:
+        """At the bar (with stop_at_bar): leave the loop, checkpoint, no more evaluation."""
+        return self.reached_bar and self.stop_at_bar
 
 
 def run_trial(spec: dict, report=None) -> dict:
@@ -564,13 +560,12 @@ def run_trial(spec: dict, report=None) -> dict:
         cfg = resolve_config(spec["base"], overrides)
         if run_dir.is_dir():  # an attempt killed before its first checkpoint: nothing to keep
             shutil.rmtree(run_dir)
-    trainer = _ReportingTrainer(cfg, run_dir, resume=resume, progress=False, bar=spec["bar"],
-                                stop_at_bar=spec["stop_at_bar"], report=report)
-    summary = trainer.run()
-    status = "bar" if trainer.reached_bar and spec["stop_at_bar"] else "finished"
-    if summary["interrupted"] and summary["signal"] != -1:
+    reporter = TrialReporter(spec["bar"], spec["stop_at_bar"], report)
+    summary = Trainer(cfg, run_dir, resume=resume, progress=False, hooks=[reporter]).run()
+    status = "bar" if reporter.reached_bar and spec["stop_at_bar"] else "finished"
+    if summary["interrupted"]:
         raise RuntimeError(f"trial {run_dir.name} was interrupted by signal {summary['signal']}")
-    info = {"status": status, "step": summary["step"], "reached_bar": trainer.reached_bar,
+    info = {"status": status, "step": summary["step"], "reached_bar": reporter.reached_bar,
             "finished_at": time.time(), "resumed": resume}
     atomic.write_bytes(done, (json.dumps(info) + "\n").encode())
     return info
@@ -626,7 +621,7 @@ def _prepare_dir(sweep: Sweep, resume: bool) -> None:
         raise ValueError(f"--resume: no sweep to resume in {d} (no sweep.json); run without --resume")
     d.mkdir(parents=True, exist_ok=True)
     atomic.write_bytes(record_path, (json.dumps(record, indent=1) + "\n").encode())
-    shutil.copyfile(sweep.path, d / "sweep.toml")
+    atomic.copy(sweep.path, d / "sweep.toml")
 
 
 def _scheduler(sweep: Sweep, max_t: int, eval_every: int):
@@ -786,39 +781,12 @@ def _run_on_tune(sweep: Sweep, todo: list[Trial], n_done: int, address: str | No
             ray.shutdown()
 
 
-# ------------------------------------------------------------------------------------- CLI
-def register_cli(sub) -> None:
-    p = sub.add_parser("sweep", help="seed / hyperparameter sweep on Ray Tune (pip install \"flightrl[ray]\")",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", required=True, metavar="SWEEP.toml", help="the sweep file")
-    p.add_argument("--address", default=None, metavar="ADDR",
-                   help="join this Ray cluster (e.g. auto, ray://head:10001); default: start a "
-                        "local Ray instance")
-    p.add_argument("--max-concurrent", type=int, default=None, metavar="N",
-                   help="concurrent trials (default: [sweep] max_concurrent, else the CPUs Ray has)")
-    p.add_argument("--cpus", type=int, default=None, metavar="N",
-                   help="CPUs of the local Ray instance (default: all of this machine's)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue an interrupted sweep: finished trials are not rerun, unfinished "
-                        "ones resume from their checkpoints")
-    p.set_defaults(func=_cmd_sweep)
-
-
 def _error_line(lines: list[str]) -> str:
     """The informative line of a (Ray-wrapped) error: its last 'SomeError: ...' line."""
     for line in reversed(lines):
         if "Error: " in line or "Exception: " in line:
             return line.strip()
     return lines[-1].strip() if lines else "unknown error"
-
-
-def _cmd_sweep(args) -> int:
-    res = run_sweep(args.config, address=args.address, max_concurrent=args.max_concurrent,
-                    resume=args.resume, cpus=args.cpus)
-    if res.get("failed"):
-        return 1
-    unfinished = [t for t in res["trials"].values() if t["status"] not in ("finished", "bar", "early-stopped")]
-    return 130 if unfinished else 0  # interrupted (Ctrl-C): --resume continues it
 
 
 __all__ = ["load_sweep", "run_sweep", "run_trial", "results_table", "trial_summary"]

@@ -1,0 +1,312 @@
+"""The run loop every trainer shares, whatever it learns.
+
+`RunLoop` owns what is the same for every `flightrl train` run:
+
+- the run directory: created only once the run's checks have passed (a refused config leaves
+  none), probed for writing, cleared of the temp files of killed processes, `config.toml`
+  written;
+- `metrics.jsonl` (`MetricsLog`), with a "resume" row where a resumed run restarts;
+- SIGINT and SIGTERM: the first one stops the run cleanly (the loop finishes its iteration, then
+  the final checkpoint); later ones are ignored, so a second Ctrl-C cannot cut that short;
+- the progress bar (tqdm, on stderr);
+- the cadence: a "train" row every `log_every` steps, an evaluation every `eval_every`, a
+  checkpoint every `checkpoint_every`, and the final checkpoint (and evaluation) at the end.
+
+A trainer hands the loop a `Task`: what one iteration, a metrics row, an evaluation and a
+checkpoint are. Anyone else plugs in through `Hooks`: `on_eval(step, result)` after every
+evaluation and `should_stop()` before every iteration (the sweep's trial reporter sends the
+evaluations to Ray Tune and stops a trial at the bar).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from flightrl import atomic
+
+
+# ------------------------------------------------------------------------------- metrics log
+def _drop_torn_line(path: Path) -> None:
+    """Cut a file back to its last newline (a line cut short by a full disk is dropped)."""
+    with open(path, "rb+") as f:
+        end = f.seek(0, os.SEEK_END)
+        if end == 0:
+            return
+        f.seek(end - 1)
+        if f.read(1) == b"\n":
+            return
+        pos = end
+        while pos > 0:
+            start = max(0, pos - 65536)
+            f.seek(start)
+            i = f.read(pos - start).rfind(b"\n")
+            if i >= 0:
+                f.truncate(start + i + 1)
+                return
+            pos = start
+        f.truncate(0)
+
+
+class MetricsLog:
+    """Append-only metrics.jsonl; each line is written and flushed whole, so a kill loses nothing.
+
+    A torn last line (a write cut short by a full disk) is dropped when the log is reopened, so
+    every line of a file no process is writing parses. After a resume, a "resume" row marks where
+    the steps restart (rows just before it, past its step, are from steps lost with the kill)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        if path.is_file():
+            _drop_torn_line(path)
+        self.f = open(path, "a", buffering=1)
+
+    def write(self, kind: str, step: int, **values) -> None:
+        row = {"kind": kind, "step": step, "time": round(time.time(), 3), **values}
+        try:
+            self.f.write(json.dumps(row, default=float) + "\n")
+            self.f.flush()
+        except OSError as e:
+            raise OSError(f"cannot write {self.path}: {e.strerror or e}") from None
+
+    def close(self) -> None:
+        self.f.close()
+
+
+# ------------------------------------------------------------------------------ run directory
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this pid exists on this machine."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # it exists, but is not ours to signal
+        return True
+    return True
+
+
+def sweep_temp_files(*dirs: Path) -> None:
+    """Remove `*.tmp<pid>` files left by a killed process (never read: resume uses final names)."""
+    for d in dirs:
+        for p in d.glob("*.tmp[0-9]*"):
+            pid = p.name.rpartition(".tmp")[2]
+            if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
+                p.unlink(missing_ok=True)
+
+
+def progress_bar(total: int, initial: int, enabled: bool):
+    """The tqdm bar of a run, on stderr (disabled: a bar that prints nothing)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
+                disable=not enabled, smoothing=0.05, file=sys.stderr)
+
+
+# ----------------------------------------------------------------------------------- the loop
+@dataclass(frozen=True)
+class Cadence:
+    """When the loop logs, evaluates and checkpoints; all in env steps (the task's unit)."""
+
+    steps: int
+    log_every: int
+    eval_every: int
+    checkpoint_every: int
+    eval_at_last_step: bool = False  # also evaluate in the loop when `steps` is reached
+
+
+@dataclass
+class EvalResult:
+    """One evaluation round of a task."""
+
+    metrics: dict  # the evaluation shown on the bar and returned as the run's last_eval
+    candidates: list[dict] = field(default_factory=list)  # every policy evaluated this round
+    best_score: float = float("-inf")  # the best score so far, this round included
+
+
+class Hooks:
+    """Callbacks into a run; subclass and override what you need."""
+
+    def on_eval(self, step: int, result: EvalResult) -> None:
+        """After every evaluation (the final one too)."""
+
+    def should_stop(self) -> bool:
+        """Before every iteration: True ends the run there (final checkpoint, as for a signal)."""
+        return False
+
+
+class Task(Protocol):
+    """What a trainer gives the loop."""
+
+    def advance(self, step: int) -> int:
+        """One iteration from global step `step`; returns the steps it took."""
+
+    def train_row(self, step: int) -> dict:
+        """The values of the "train" metrics row at `step`."""
+
+    def evaluate(self, step: int) -> EvalResult:
+        """Evaluate (and keep the policy files); write its own "eval" rows to `loop.log`."""
+
+    def checkpoint(self, step: int) -> None:
+        """Write everything a resume needs."""
+
+    def postfix(self, row: dict, ev: dict) -> dict:
+        """The progress bar's postfix from a train row and the last evaluation."""
+
+    def stop(self, clean: bool) -> None:
+        """Leave the loop (close collection); `clean` is False when the loop raised."""
+
+    def final_eval(self, stopped: bool) -> bool:
+        """Whether to evaluate once more after the final checkpoint."""
+
+
+class RunLoop:
+    """One run's directory, log, signals, progress bar and cadence (see the module doc).
+
+    Use as a context manager: leaving it closes the metrics log, whatever happened."""
+
+    def __init__(self, run_dir: Path, cadence: Cadence, *, resume: bool = False,
+                 progress: bool = True, hooks: tuple[Hooks, ...] | list[Hooks] = ()):
+        self.run_dir = Path(run_dir)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        self.cadence = cadence
+        self.resume, self.progress = resume, progress
+        self.hooks = list(hooks)
+        self.log: MetricsLog | None = None
+        self.signal: int | None = None  # the signal that stopped the run
+        self.stopped_by_hook = False
+        self.last_eval: dict = {}
+        self.best_score = float("-inf")
+        self.start_step = 0
+        self.next_log = self.next_eval = self.next_ckpt = 0
+        self.t_start = time.perf_counter()
+
+    # ------------------------------------------------------------------------- directory
+    def __enter__(self) -> RunLoop:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self, config_toml: str | None, step: int = 0) -> MetricsLog:
+        """Create the run directory, write `config_toml` (a fresh run) and open the
+        metrics log ("resume" row at `step` for a resumed run). Call after every check: a
+        refused run leaves no directory behind."""
+        try:
+            self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.run_dir / ".write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as e:
+            raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
+        sweep_temp_files(self.run_dir, self.ckpt_dir)
+        if config_toml is not None:
+            atomic.write_bytes(self.run_dir / "config.toml", config_toml.encode() + b"\n")
+        self.log = MetricsLog(self.run_dir / "metrics.jsonl")
+        if self.resume:
+            self.log.write("resume", step)
+        return self.log
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+    # ------------------------------------------------------------------------------ loop
+    @property
+    def stopped(self) -> bool:
+        """Whether a signal or a hook ended the run before its last step."""
+        return self.signal is not None or self.stopped_by_hook
+
+    def elapsed(self) -> float:
+        """Seconds since the loop started."""
+        return time.perf_counter() - self.t_start
+
+    def _should_stop(self) -> bool:
+        if self.signal is not None:
+            return True
+        if any(h.should_stop() for h in self.hooks):
+            self.stopped_by_hook = True
+        return self.stopped_by_hook
+
+    def evaluate(self, task: Task, step: int) -> EvalResult:
+        """`task.evaluate(step)`, then every hook's `on_eval`."""
+        result = task.evaluate(step)
+        self.last_eval, self.best_score = result.metrics, result.best_score
+        for h in self.hooks:
+            h.on_eval(step, result)
+        return result
+
+    def run(self, task: Task, step: int) -> int:
+        """Run `task` from `step` to the cadence's last step (or a stop); then the final
+        checkpoint and, if the task wants one, a final evaluation. Returns the last step."""
+        c = self.cadence
+        self.start_step = step
+        # The next steps due; a task may read them (e.g. to prepare a row only when one is due).
+        self.next_ckpt = (step // c.checkpoint_every + 1) * c.checkpoint_every
+        self.next_eval = (step // c.eval_every + 1) * c.eval_every
+        self.next_log = step + c.log_every
+        old = self._install_signals()
+        try:
+            bar = progress_bar(c.steps, step, self.progress)
+            self.t_start = time.perf_counter()
+            clean = False
+            try:
+                while step < c.steps and not self._should_stop():
+                    n = task.advance(step)
+                    step += n
+                    bar.update(n)
+                    if step >= self.next_log:
+                        self.next_log += c.log_every
+                        row = task.train_row(step)
+                        self.log.write("train", step, **row)
+                        bar.set_postfix(task.postfix(row, self.last_eval), refresh=False)
+                    if step >= self.next_eval or (c.eval_at_last_step and step >= c.steps):
+                        self.next_eval += c.eval_every
+                        self.evaluate(task, step)
+                        bar.set_postfix(task.postfix({}, self.last_eval), refresh=False)
+                    if step >= self.next_ckpt:
+                        self.next_ckpt += c.checkpoint_every
+                        task.checkpoint(step)
+                        self.log.write("checkpoint", step)
+                clean = True
+            finally:
+                bar.close()
+                task.stop(clean)
+            task.checkpoint(step)
+            self.log.write("checkpoint", step, final=True)
+            if task.final_eval(self.stopped):
+                self.evaluate(task, step)
+        finally:
+            self._restore_signals(old)
+        return step
+
+    def summary(self, step: int) -> dict:
+        """The run's summary: step, wall_s, interrupted (by a signal), signal, stopped_early (by
+        a hook), last_eval and best_score."""
+        return {"step": step, "wall_s": self.elapsed(), "interrupted": self.signal is not None,
+                "signal": self.signal, "stopped_early": self.stopped_by_hook,
+                "last_eval": self.last_eval, "best_score": self.best_score}
+
+    # --------------------------------------------------------------------------- signals
+    def _handler(self, signum, frame) -> None:
+        if self.signal is None:
+            self.signal = signum
+
+    def _install_signals(self) -> dict:
+        old = {}
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                old[s] = signal.signal(s, self._handler)
+            except ValueError:  # not the main thread (e.g. a sweep's trial)
+                pass
+        return old
+
+    def _restore_signals(self, old: dict) -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
