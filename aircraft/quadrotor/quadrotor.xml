@@ -35,6 +35,20 @@
     <iyz unit="KG*M2"> 0 </iyz>
     <emptywt unit="KG"> 1.4 </emptywt>
     <location name="CG" unit="M"> <x> 0 </x> <y> 0 </y> <z> 0 </z> </location>
+    <!-- Mass and inertia perturbations (domain randomisation, flightrl.sim.perturb), all 0 kg
+         nominally: a point mass at the CG changes the mass only; each pair at +-0.5 m on one
+         axis adds inertia about the other two (its mass is taken back at the CG). Weights
+         may be negative. Set at run time: inertia/pointmass-weight-lbs[i], i = 0..6. -->
+    <pointmass name="mass offset">
+      <weight unit="KG"> 0 </weight>
+      <location unit="M"> <x> 0 </x> <y> 0 </y> <z> 0 </z> </location>
+    </pointmass>
+    <pointmass name="inertia x+"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0.5 </x> <y> 0 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia x-"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> -0.5 </x> <y> 0 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia y+"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> 0.5 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia y-"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> -0.5 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia z+"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> 0 </y> <z> 0.5 </z> </location> </pointmass>
+    <pointmass name="inertia z-"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> 0 </y> <z> -0.5 </z> </location> </pointmass>
   </mass_balance>
 
   <ground_reactions>
@@ -103,6 +117,16 @@
     <property value="0"> fcs/motor-cmd-norm[1] </property>
     <property value="0"> fcs/motor-cmd-norm[2] </property>
     <property value="0"> fcs/motor-cmd-norm[3] </property>
+    <!-- Motor perturbations (domain randomisation, flightrl.sim.perturb): motor i's thrust
+         coefficient scale (1 = nominal) and its speed lag's c1 = 1 / tau (1/s, 28.57 = 35 ms). -->
+    <property value="1"> motors/thrust-scale[0] </property>
+    <property value="1"> motors/thrust-scale[1] </property>
+    <property value="1"> motors/thrust-scale[2] </property>
+    <property value="1"> motors/thrust-scale[3] </property>
+    <property value="28.57"> motors/speed-lag-c1[0] </property>
+    <property value="28.57"> motors/speed-lag-c1[1] </property>
+    <property value="28.57"> motors/speed-lag-c1[2] </property>
+    <property value="28.57"> motors/speed-lag-c1[3] </property>
     <!-- Propeller constants (10 x 4.5 in): D = 0.254 m, C_T0 = 0.12, C_P0 = 0.050, J0 = 0.73. -->
     <!-- Full-command speed 149.8 rev/s gives T/W = 4.0 at sea level (see README.md). -->
     <property value="149.8"> motors/max-rps </property>
@@ -124,7 +148,7 @@
       <!-- ESC + motor: first-order lag of the normalised rotor speed, tau = 35 ms. -->
       <lag_filter name="motors/speed-norm[0]">
         <input> fcs/motor-cmd-norm[0] </input>
-        <c1> 28.57 </c1>
+        <c1> motors/speed-lag-c1[0] </c1>
         <clipto> <min> 0 </min> <max> 1 </max> </clipto>
       </lag_filter>
       <fcs_function name="motors/rps[0]">
@@ -147,7 +171,8 @@
           </product>
         </function>
       </fcs_function>
-      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) >= 0, C_T falling linearly with J. -->
+      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) k_i >= 0, C_T falling linearly with J;
+           k_i = motors/thrust-scale[i] (1 nominally). -->
       <fcs_function name="motors/thrust-n[0]">
         <function>
           <max>
@@ -161,6 +186,7 @@
                   <property> motors/d-j0 </property>
                 </quotient>
               </difference>
+              <property> motors/thrust-scale[0] </property>
             </product>
           </max>
         </function>
@@ -187,7 +213,7 @@
       <!-- ESC + motor: first-order lag of the normalised rotor speed, tau = 35 ms. -->
       <lag_filter name="motors/speed-norm[1]">
         <input> fcs/motor-cmd-norm[1] </input>
-        <c1> 28.57 </c1>
+        <c1> motors/speed-lag-c1[1] </c1>
         <clipto> <min> 0 </min> <max> 1 </max> </clipto>
       </lag_filter>
       <fcs_function name="motors/rps[1]">
@@ -210,7 +236,8 @@
           </product>
         </function>
       </fcs_function>
-      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) >= 0, C_T falling linearly with J. -->
+      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) k_i >= 0, C_T falling linearly with J;
+           k_i = motors/thrust-scale[i] (1 nominally). -->
       <fcs_function name="motors/thrust-n[1]">
         <function>
           <max>
@@ -224,6 +251,7 @@
                   <property> motors/d-j0 </property>
                 </quotient>
               </difference>
+              <property> motors/thrust-scale[1] </property>
             </product>
           </max>
         </function>
@@ -250,7 +278,7 @@
       <!-- ESC + motor: first-order lag of the normalised rotor speed, tau = 35 ms. -->
       <lag_filter name="motors/speed-norm[2]">
         <input> fcs/motor-cmd-norm[2] </input>
-        <c1> 28.57 </c1>
+        <c1> motors/speed-lag-c1[2] </c1>
         <clipto> <min> 0 </min> <max> 1 </max> </clipto>
       </lag_filter>
       <fcs_function name="motors/rps[2]">
@@ -273,7 +301,8 @@
           </product>
         </function>
       </fcs_function>
-      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) >= 0, C_T falling linearly with J. -->
+      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) k_i >= 0, C_T falling linearly with J;
+           k_i = motors/thrust-scale[i] (1 nominally). -->
       <fcs_function name="motors/thrust-n[2]">
         <function>
           <max>
@@ -287,6 +316,7 @@
                   <property> motors/d-j0 </property>
                 </quotient>
               </difference>
+              <property> motors/thrust-scale[2] </property>
             </product>
           </max>
         </function>
@@ -313,7 +343,7 @@
       <!-- ESC + motor: first-order lag of the normalised rotor speed, tau = 35 ms. -->
       <lag_filter name="motors/speed-norm[3]">
         <input> fcs/motor-cmd-norm[3] </input>
-        <c1> 28.57 </c1>
+        <c1> motors/speed-lag-c1[3] </c1>
         <clipto> <min> 0 </min> <max> 1 </max> </clipto>
       </lag_filter>
       <fcs_function name="motors/rps[3]">
@@ -336,7 +366,8 @@
           </product>
         </function>
       </fcs_function>
-      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) >= 0, C_T falling linearly with J. -->
+      <!-- Thrust T = rho D^4 C_T0 (n^2 - n V / (D J0)) k_i >= 0, C_T falling linearly with J;
+           k_i = motors/thrust-scale[i] (1 nominally). -->
       <fcs_function name="motors/thrust-n[3]">
         <function>
           <max>
@@ -350,6 +381,7 @@
                   <property> motors/d-j0 </property>
                 </quotient>
               </difference>
+              <property> motors/thrust-scale[3] </property>
             </product>
           </max>
         </function>

@@ -44,6 +44,20 @@
     <iyz unit="KG*M2"> 0 </iyz>
     <emptywt unit="KG"> 5.0 </emptywt>
     <location name="CG" unit="M"> <x> 0 </x> <y> 0 </y> <z> 0 </z> </location>
+    <!-- Mass and inertia perturbations (domain randomisation, flightrl.sim.perturb), all 0 kg
+         nominally: a point mass at the CG changes the mass only; each pair at +-0.5 m on one
+         axis adds inertia about the other two (its mass is taken back at the CG). Weights
+         may be negative. Set at run time: inertia/pointmass-weight-lbs[i], i = 0..6. -->
+    <pointmass name="mass offset">
+      <weight unit="KG"> 0 </weight>
+      <location unit="M"> <x> 0 </x> <y> 0 </y> <z> 0 </z> </location>
+    </pointmass>
+    <pointmass name="inertia x+"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0.5 </x> <y> 0 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia x-"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> -0.5 </x> <y> 0 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia y+"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> 0.5 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia y-"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> -0.5 </y> <z> 0 </z> </location> </pointmass>
+    <pointmass name="inertia z+"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> 0 </y> <z> 0.5 </z> </location> </pointmass>
+    <pointmass name="inertia z-"> <weight unit="KG"> 0 </weight> <location unit="M"> <x> 0 </x> <y> 0 </y> <z> -0.5 </z> </location> </pointmass>
   </mass_balance>
 
   <ground_reactions>
@@ -99,6 +113,16 @@
     <property value="0"> fcs/cyclic-lateral-cmd-norm </property>
     <property value="0"> fcs/cyclic-longitudinal-cmd-norm </property>
     <property value="0"> fcs/tail-pitch-cmd-norm </property>
+    <!-- Rotor and servo perturbations (domain randomisation, flightrl.sim.perturb): each
+         rotor's blade-pitch scale (1 = nominal: its thrust per unit of command) and the c1 =
+         1 / tau (1/s) of its servos' lags (main: collective and both cyclic servos, 40 = 25 ms;
+         tail: 66.7 = 15 ms). -->
+    <property value="1"> fcs/main-rotor-pitch-scale </property>
+    <property value="1"> fcs/tail-rotor-pitch-scale </property>
+    <property value="40.0"> fcs/collective-servo-c1 </property>
+    <property value="40.0"> fcs/cyclic-lateral-servo-c1 </property>
+    <property value="40.0"> fcs/cyclic-longitudinal-servo-c1 </property>
+    <property value="66.7"> fcs/tail-servo-c1 </property>
 
     <channel name="collective">
       <!-- +-12 deg = +-0.20944 rad of blade pitch -->
@@ -107,10 +131,13 @@
         <gain> 0.20944 </gain>
         <clipto> <min> -0.20944 </min> <max> 0.20944 </max> </clipto>
       </pure_gain>
+      <fcs_function name="fcs/collective-pitch-scaled-rad">
+        <function> <product> <property> fcs/collective-pitch-cmd-rad </property> <property> fcs/main-rotor-pitch-scale </property> </product> </function>
+      </fcs_function>
       <!-- swash-plate servos: first-order lag, tau = 25 ms -->
       <lag_filter name="fcs/collective-pitch-rad">
-        <input> fcs/collective-pitch-cmd-rad </input>
-        <c1> 40.0 </c1>
+        <input> fcs/collective-pitch-scaled-rad </input>
+        <c1> fcs/collective-servo-c1 </c1>
         <output> propulsion/engine[0]/collective-ctrl-rad </output>
       </lag_filter>
     </channel>
@@ -124,7 +151,7 @@
       </pure_gain>
       <lag_filter name="fcs/cyclic-lateral-servo-rad">
         <input> fcs/cyclic-lateral-cmd-rad </input>
-        <c1> 40.0 </c1>
+        <c1> fcs/cyclic-lateral-servo-c1 </c1>
       </lag_filter>
       <!-- tip-path-plane response: FGRotor's flapping is quasi-steady, so the rotor's flapping
            time constant 16 / (gamma Omega) = 21.5 ms is applied here -->
@@ -143,7 +170,7 @@
       </pure_gain>
       <lag_filter name="fcs/cyclic-longitudinal-servo-rad">
         <input> fcs/cyclic-longitudinal-cmd-rad </input>
-        <c1> 40.0 </c1>
+        <c1> fcs/cyclic-longitudinal-servo-c1 </c1>
       </lag_filter>
       <lag_filter name="fcs/cyclic-longitudinal-rad">
         <input> fcs/cyclic-longitudinal-servo-rad </input>
@@ -159,10 +186,13 @@
         <gain> 0.436332 </gain>
         <clipto> <min> -0.436332 </min> <max> 0.436332 </max> </clipto>
       </pure_gain>
+      <fcs_function name="fcs/tail-pitch-scaled-rad">
+        <function> <product> <property> fcs/tail-pitch-cmd-rad </property> <property> fcs/tail-rotor-pitch-scale </property> </product> </function>
+      </fcs_function>
       <!-- tail servo: tau = 15 ms -->
       <lag_filter name="fcs/tail-pitch-rad">
-        <input> fcs/tail-pitch-cmd-rad </input>
-        <c1> 66.7 </c1>
+        <input> fcs/tail-pitch-scaled-rad </input>
+        <c1> fcs/tail-servo-c1 </c1>
         <output> propulsion/engine[1]/antitorque-ctrl-rad </output>
       </lag_filter>
     </channel>

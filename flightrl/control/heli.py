@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightrl import frames
-from flightrl.control.pid import position_loop
+from flightrl.control.pid import measured, position_loop
 
 
 @dataclass
@@ -80,7 +80,7 @@ class HeliController:
         """The physical control values (the spec's control_props) for this step."""
         env = (env or self.env).unwrapped
         g, m = self.gains, self.model
-        st = env.state
+        st = measured(env)
         ref, self.integral, f = position_loop(env, g, self.integral, m.g)
         r_ref = frames.quat_to_rotmat(ref.quat[0])
         w_ref = ref.rates[0]

@@ -1,7 +1,7 @@
 """The classical baseline: a cascaded geometric controller (position PID -> attitude -> body rates).
 
-It flies `FlightEnv` through the same action interface as a policy and sees the same reference
-look-ahead: it tracks the reference `lead_s` ahead of now (motor lag plus one control period) and
+It flies `FlightEnv` through the same action interface as a policy, on the same measurements
+(`env.measured_state`, sensor noise included) and sees the same reference look-ahead: it tracks the reference `lead_s` ahead of now (motor lag plus one control period) and
 uses the reference acceleration and body rates as feed-forward.
 
 Loops (Lee, Leok and McClamroch 2010, with an integral term):
@@ -71,7 +71,7 @@ class PIDController:
         Used by the position loop above and by the discrete-control envs
         (`flightrl.envs.discrete`), which demand thrust levels or velocities instead."""
         g, p = self.gains, self.phys
-        st = env.state
+        st = measured(env)
         # Limit the tilt: keep the vertical part, scale the horizontal part.
         max_h = f[2] * np.tan(np.deg2rad(g.max_tilt_deg)) if f[2] > 0 else 0.0
         h = np.linalg.norm(f[:2])
@@ -104,7 +104,7 @@ def position_loop(env, gains, integral: np.ndarray, g: float):
     """The outer loop both baselines share. Returns the reference `gains.lead_s` ahead of now,
     the updated (clamped) position-error integral, and the demanded specific force
     f = a_ref + kp e_p + kd e_v + ki int(e_p) + g e_z in m/s^2, ENU."""
-    st = env.state
+    st = measured(env)
     t = env.step_index * env.dt - env.config.lead_in_s
     ref = env.reference.sample(t + gains.lead_s)
     e_p = ref.pos[0] - st.pos
@@ -112,6 +112,13 @@ def position_loop(env, gains, integral: np.ndarray, g: float):
     integral = np.clip(integral + e_p * env.dt, -gains.i_limit, gains.i_limit)
     f = ref.acc[0] + gains.kp * e_p + gains.kd * e_v + gains.ki * integral + np.array([0.0, 0.0, g])
     return ref, integral, f
+
+
+def measured(env):
+    """The state a controller flies on: the env's `measured_state` (what its sensors report,
+    noise included) or, for an env without one, its `state`."""
+    st = getattr(env, "measured_state", None)
+    return env.state if st is None else st
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

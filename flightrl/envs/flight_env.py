@@ -26,8 +26,11 @@ What other modules read of an env (its public seams): `state` (the JSBSim state 
 step), `step_index`, `observation()` (the current observation, as the last step returned it),
 `reference_at(step)` and `lookahead_at(step)` (the tabulated reference), `reference_path` (the
 reference positions over the episode), `action_span` (hover, up, down: how actions map onto
-the controls), `prev_action`, `rotor_rpm()`, `initial_state` and `config`. `step()` before
-`reset()` raises `gymnasium.error.ResetNeeded`; `reset(seed=...)` takes None or an int >= 0.
+the controls), `prev_action`, `rotor_rpm()`, `initial_state`, `config`, `measured_state` (the
+state as the sensors report it: `state` plus the sensor noise of `config.randomize`, `state`
+itself without) and `randomization` (this episode's domain-randomisation draws, None when
+off). `step()` before `reset()` raises `gymnasium.error.ResetNeeded`; `reset(seed=...)` takes
+None or an int >= 0.
 
 Action: `Box(-1, 1, (A,))`; 0 is the hover command and +-1 the ends of each control's physical
 range (`AircraftSpec.control_low/high`) times `action_scale`, linear on each side of hover, so the
@@ -41,6 +44,11 @@ w_att (1 - <q, q_ref>^2) + w_rate |e_w|^2 and effort = w_action |a|^2 + w_smooth
 A crash subtracts `crash_penalty` once. Observation elements are clipped to +-100 (m, m/s,
 rad/s), so a blow-up never feeds huge numbers to a network; a NaN state gives an all-zero one.
 
+Domain randomisation (`config.randomize`, `flightrl.envs.randomize`; all off by default): mass,
+inertia, per-motor thrust and time constant, actuation latency (whole agent steps) and sensor
+noise, drawn at every reset; the observation is computed from `measured_state`, the reward and
+the crash checks from the true state, and the hover command stays the nominal one.
+
 Episode end: `terminated` only for a crash (`info["termination"]`: nan, ground contact, extreme
 body rate, extreme speed, or position error beyond `max_pos_error`); `truncated` only when the
 time limit or the reference ends. Never both.
@@ -48,6 +56,7 @@ time limit or the reference ends. Never both.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -56,9 +65,11 @@ import gymnasium as gym
 import numpy as np
 
 from flightrl import frames
+from flightrl.envs.randomize import Randomization, SensorNoise, check_draws
 from flightrl.manoeuvres import Reference, ReferenceDistribution
 from flightrl.sim.aircraft import AircraftSpec, get_aircraft
 from flightrl.sim.jsbsim import InitialState, Simulator
+from flightrl.sim.perturb import Perturbation
 from flightrl.sim.wind import make_wind
 
 OBS_BOUND = 100.0  # observation elements are clipped to +-this (rotation entries to +-1)
@@ -146,6 +157,9 @@ class EnvConfig:
     random_start: float = 0.0
     reward: RewardWeights = field(default_factory=RewardWeights)
     init: InitRanges = field(default_factory=InitRanges)
+    # Domain randomisation ([env.randomize]), drawn at every reset; all off by default. A
+    # training setting: policy files do not store it, so evaluations fly nominal unless asked.
+    randomize: Randomization = field(default_factory=Randomization)
 
     def validate(self) -> None:
         for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale", "pos_integral",
@@ -224,6 +238,8 @@ class FlightEnv(gym.Env):
                 value = RewardWeights(**value)
             elif key == "init" and isinstance(value, dict):
                 value = InitRanges(**value)
+            elif key == "randomize" and isinstance(value, dict):
+                value = Randomization(**value)
             if not hasattr(cfg, key):
                 valid = ", ".join(f.name for f in dataclasses.fields(EnvConfig))
                 raise ValueError(f"unknown FlightEnv option {key!r}; valid: {valid}")
@@ -256,6 +272,15 @@ class FlightEnv(gym.Env):
             raise ValueError(f"{a.name} cannot hover here (origin_agl {self.sim.origin_agl:g} m): "
                              f"hover command {np.round(self.hover, 3).tolist()} is outside its "
                              f"control range {list(a.control_low)}..{list(a.control_high)}")
+        # --- domain randomisation (flightrl.envs.randomize): the model's knobs, read nominal ---
+        self._perturb = Perturbation(self.sim, a)
+        cfg.randomize.check_for(a.name, self._perturb.n_motors, self._perturb.mass_inertia)
+        self.randomization: dict | None = None  # this episode's draws
+        self._fifo: collections.deque | None = None  # actions on their way to the controls
+        self._noise: SensorNoise | None = None
+        self._perturbed = False  # the model's physics knobs are off nominal
+        self.measured_state = None
+        # --- end ---
         self._control_nodes = [self.sim.node(p) for p in a.control_props]
         self._rpm_all = [self.sim.node(p) for p in a.rpm_props]  # rotor_rpm()
         self._rpm_nodes = self._rpm_all if a.rotor_obs else []  # observed
@@ -375,27 +400,42 @@ class FlightEnv(gym.Env):
             ic = options["initial_state"]
         self.initial_state = ic
         self.wind.reset(np.random.default_rng(rng.integers(2**63)))
+        physics = self._randomize(rng, options)  # the model's physics knobs, written with the controls
         hover_controls = dict(zip(self.spec_aircraft.control_props, self.hover.tolist(), strict=True))
-        self.state = self.spec_aircraft.reset(self.sim, ic, hover_controls)  # rotor spin-up
+        self.state = self.spec_aircraft.reset(self.sim, ic, {**hover_controls, **physics})  # rotor spin-up
+        self.measured_state = self._noise.measure(self.state) if self._noise else self.state
         self.step_index = k
         self._prev = [0.0] * self.n_act
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
         self._apply_wind()
         obs = self.observation()
-        return obs, {"t": k * self.dt, "initial_state": ic.as_dict(), "reference": self.reference.spec}
+        info = {"t": k * self.dt, "initial_state": ic.as_dict(), "reference": self.reference.spec}
+        if self.randomization is not None:
+            info["randomization"] = dict(self.randomization)
+        return obs, info
 
     def step(self, action):
         if self.state is None:
             raise gym.error.ResetNeeded("FlightEnv.step() before reset(): call reset() first")
         a = self._check_action(action)
+        applied = a
+        if self._fifo is not None:  # --- randomize: actuation latency (whole agent steps) ---
+            self._fifo.append(a)
+            applied = self._fifo.popleft()
         hover, up, down = self._hover_list, self._span_up, self._span_down
-        for node, ai, h, su, sd in zip(self._control_nodes, a, hover, up, down, strict=True):
+        for node, ai, h, su, sd in zip(self._control_nodes, applied, hover, up, down, strict=True):
             node.set_double_value(h + ai * (su if ai >= 0.0 else sd))
         self.sim.step(self.substeps)
         self.step_index += 1
         self._apply_wind()
         self.state = st = self.sim.state()
-        obs, terms = self._observe(st, a)
+        if self._noise is not None:  # --- randomize: observe the measured state, score the true one ---
+            self.measured_state = self._noise.measure(st)
+            obs = self._observe(self.measured_state, a)[0]
+            terms = self._observe(st, a)[1]
+        else:
+            self.measured_state = st
+            obs, terms = self._observe(st, a)
         w = self.config.reward
         tracking = (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
                     + w.rate * terms["rate"])
@@ -525,12 +565,38 @@ class FlightEnv(gym.Env):
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
         return [a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22]
 
+    def _randomize(self, rng: np.random.Generator, options: dict | None) -> dict[str, float]:
+        """This episode's domain randomisation: draw it (or take options["randomization"]), set
+        up the latency FIFO and the sensor noise, and return the JSBSim properties of its
+        physics (`flightrl.sim.perturb`; {} when nothing is to change), which the reset writes
+        with the controls. Draws nothing when off."""
+        cfg, knobs = self.config.randomize, self._perturb
+        given = (options or {}).get("randomization")
+        if not cfg.enabled and given is None:
+            self.randomization, self._fifo, self._noise = None, None, None
+            if self._perturbed:  # an earlier episode flew given draws: back to nominal
+                self._perturbed = False
+                return knobs.settings()
+            return {}
+        d = check_draws(given, knobs.n_motors) if given is not None else cfg.draw(rng, knobs.n_motors)
+        physics: dict[str, float] = {}
+        if cfg.physical or given is not None or self._perturbed:
+            scales = (d["mass_scale"], d["inertia_scale"], d["thrust_scale"], d["motor_tau_scale"])
+            physics = knobs.settings(*scales)
+            self._perturbed = scales != (1.0, 1.0, [1.0] * knobs.n_motors, [1.0] * knobs.n_motors)
+        lag = d["latency_steps"]
+        self._fifo = collections.deque([[0.0] * self.n_act for _ in range(lag)]) if lag else None
+        noisy = cfg.noisy or any(d["gyro_bias"])
+        self._noise = SensorNoise(cfg, d["gyro_bias"], d["noise_seed"]) if noisy else None
+        self.randomization = d
+        return physics
+
     def observation(self) -> np.ndarray:
         """The current observation (what the last step or reset returned; see the module
         docstring). Observing again changes nothing."""
         if self.state is None:
             raise gym.error.ResetNeeded("FlightEnv.observation() before reset(): call reset() first")
-        return self._observe(self.state, self._prev)[0]
+        return self._observe(self.measured_state, self._prev)[0]
 
     @property
     def prev_action(self) -> np.ndarray:

@@ -11,7 +11,8 @@
   e.g. ``RerunRecorder(gym.make("flightrl/QuadHover-v0"), mode="save", directory="logs/rrd")``.
 
 Everything here reads the env through its public members only (`state`, `step_index`,
-`reference_at`, `lookahead_at`, `prev_action`, `rotor_rpm`, `initial_state`, `config`).
+`reference_at`, `lookahead_at`, `prev_action`, `rotor_rpm`, `initial_state`, `config`,
+`randomization`).
 """
 
 from __future__ import annotations
@@ -27,9 +28,14 @@ from flightrl.flightlog import EpisodeRecorder, FlightLog
 
 
 def env_meta(env: Any) -> dict:
-    """Flight-log metadata that describes an env (and lets `replay` rebuild it)."""
+    """Flight-log metadata that describes an env (and lets `replay` rebuild it). With domain
+    randomisation on, ``ic.randomization`` holds the episode's draws (`flightrl.envs.randomize`)."""
     env = env.unwrapped
     cfg = env.config
+    ic: dict[str, Any] = {"env_config": dataclasses.asdict(cfg)}
+    draws = getattr(env, "randomization", None)
+    if draws is not None:
+        ic["randomization"] = dict(draws)
     return {
         "aircraft": cfg.aircraft,
         "manoeuvre": getattr(env.reference, "spec", cfg.manoeuvre),
@@ -41,7 +47,7 @@ def env_meta(env: Any) -> dict:
         "events": [{"t": float(e.t_start), "kind": e.kind,  # the wind runs on the episode clock
                     "message": f"{e.kind}: {e.peak_mps:g} m/s from {e.dir_deg:g} deg"}
                    for e in env.wind.events],
-        "ic": {"env_config": dataclasses.asdict(cfg)},
+        "ic": ic,
     }
 
 

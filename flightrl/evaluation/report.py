@@ -23,7 +23,8 @@ Manoeuvre record (what `flightrl.evaluation.runner.evaluate` returns):
   ``agent`` ({kind, name}; only in what `evaluate` returns, eval.json has it at the top),
   ``metric_options`` (the opts given to `flightrl.evaluation.metrics.episode_metrics`, times in s of the
   episode clock, i.e. including the lead-in), ``headline`` (list of metric keys shown in the
-  summary), ``seeds`` (list of int), ``wall_s`` (s).
+  summary), ``seeds`` (list of int), ``wall_s`` (s), ``env`` (only for suite entries that
+  have them: the entry's own `EnvConfig` overrides, e.g. ``{"randomize": {...}}``).
 - ``aggregate``: `flightrl.evaluation.metrics.aggregate` of the episodes: ``n_episodes``,
   ``success_count``, ``success_rate``, ``crash_count``, ``crash_rate``, ``reasons`` {reason: n},
   ``metrics`` {key: {``mean``, ``ci95`` (95 % t half-width), ``worst``, ``n``}}.

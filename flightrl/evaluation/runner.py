@@ -3,8 +3,10 @@ them, and collect the records (`flightrl.evaluation.report` describes them and w
 
 Protocol: deterministic control; episode i uses seed `seed + i`, which seeds both the small
 initial offset around the entry hover (`EVAL_INIT`: 0.1 m, 2 deg, 0.05 m/s, 0.05 rad/s by
-default) and the wind; a 2 s hover lead-in (`lead_in_s`) precedes the reference and is left out
-of every metric. The classical baseline sees the same reference look-ahead as a policy (it
+default) and the wind (and, for an entry with a randomisation in its `env`, its draws and
+sensor noise); a 2 s hover lead-in (`lead_in_s`) precedes the reference and is left out of
+every metric. An env is nominal unless the entry or `env_overrides` asks for a randomisation
+(a policy file's env settings never carry one). The classical baseline sees the same reference look-ahead as a policy (it
 samples the reference itself, `PIDGains.lead_s` ahead).
 
 Python API (the trainer uses `evaluate`):
@@ -184,7 +186,7 @@ class _Setup:
 
 def _setup(agent: Agent, entry: SuiteEntry, aircraft: str, env_overrides: Mapping[str, Any],
            lead_in_s: float, init: dict[str, float], seeds: Sequence[int]) -> _Setup:
-    overrides = {**agent.env_settings(), **env_overrides, "init": init}
+    overrides = {**agent.env_settings(), **env_overrides, **entry.env, "init": init}
     ref = make(entry.spec)
     env = FlightEnv(aircraft=aircraft, reference=ref, wind=entry.wind, lead_in_s=lead_in_s,
                     **overrides)
@@ -200,6 +202,8 @@ def _setup(agent: Agent, entry: SuiteEntry, aircraft: str, env_overrides: Mappin
         "kind": kind, "position_defined": entry.position_defined, "metric_options": dict(opts),
         "headline": list(entry.headline or DEFAULT_HEADLINE[kind]), "seeds": list(seeds),
     }
+    if entry.env:  # the entry's own env overrides (e.g. a fixed randomisation)
+        record["env"] = dict(entry.env)
     return _Setup(env, policy, kind, opts, record)
 
 

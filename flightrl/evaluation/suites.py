@@ -1,8 +1,10 @@
 """The evaluation suites: tables of references (with their wind and success rules) as data.
 
-`STANDARD_SUITE` (Q0-Q8, quadrotor), `RC_HELI_SUITE` (H0-H5, rc-heli) and `AH1S_SUITE` (A0-A4,
-ADS-33-style hover tasks, ah1s) are lists of `SuiteEntry`; `SUITES` names them ("standard",
-"rc-heli", "ah1s") and `SUITE_AIRCRAFT` gives each one's default aircraft. A suite is easy to
+`STANDARD_SUITE` (Q0-Q8, quadrotor), `RC_HELI_SUITE` (H0-H5, rc-heli), `AH1S_SUITE` (A0-A4,
+ADS-33-style hover tasks, ah1s) and `ROBUSTNESS_SUITE` (RH, RF, RX: hover, figure-eight and flip
+under mass, motor, latency and sensor perturbations, quadrotor) are lists of `SuiteEntry`;
+`SUITES` names them ("standard", "rc-heli", "ah1s", "robustness") and `SUITE_AIRCRAFT` gives
+each one's default aircraft. A suite is easy to
 extend: add an entry, or pass your own list to `flightrl.evaluation.runner.run_suite`.
 `position_defined` marks the references defined by a position (all but the in-place flips,
 rolls and the inverted hover). `DEFAULT_HEADLINE` is the summary's key metrics of each metric
@@ -23,7 +25,9 @@ class SuiteEntry:
     (None: from the manoeuvre); `options`: extra `episode_metrics` opts (e.g. a stricter
     success_threshold in m); `position_defined`: the reference is a position to track (False
     for attitude-only references such as in-place flips); `headline`: the metric keys shown in
-    the summary (empty: a default by kind)."""
+    the summary (empty: a default by kind); `env`: `EnvConfig` overrides the entry flies with,
+    on top of the agent's and the caller's (e.g. {"randomize": {...}}: a fixed perturbation,
+    `flightrl.envs.randomize`)."""
 
     id: str
     spec: str
@@ -33,6 +37,7 @@ class SuiteEntry:
     options: Mapping[str, Any] = field(default_factory=dict)
     position_defined: bool = True
     headline: tuple[str, ...] = ()
+    env: Mapping[str, Any] = field(default_factory=dict)
 
 
 _W_STEADY3 = "steady:speed=3"
@@ -146,10 +151,58 @@ AH1S_SUITE: list[SuiteEntry] = [
                headline=("pos_max_h_m", "pos_max_v_m", "vel_rmse_mps")),
 ]
 
+# Robustness (quadrotor): three references, each nominal and under six fixed perturbations
+# (domain randomisation with equal range ends, `flightrl.envs.randomize`), so the PID and the
+# policies fly the same episodes: the same seeds give the same initial offsets and noise.
+# Ids: R + reference (H hover, F figure-eight, X flip) + condition (0 nominal, 1 mass +20 %,
+# 2 mass -20 %, 3 one motor at 85 % thrust, 4 latency, 5 sensor noise, 6 all together);
+# `--only RH` flies the hover entries. The hover command stays nominal: the agent must cope.
+# Sensor noise, per agent step: position 2 cm and velocity 5 cm/s (world axes), attitude
+# 0.01 rad (0.57 deg) about each body axis, body rates 0.02 rad/s, plus a constant gyro bias
+# drawn per episode with 0.01 rad/s standard deviation on each axis.
+ROBUST_NOISE = {"pos_noise": 0.02, "vel_noise": 0.05, "att_noise": 0.01, "rate_noise": 0.02,
+                "gyro_bias": 0.01}
+_FR_85 = [[0.85, 0.85], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0]]  # motor 0 (front-right) at 85 %
+ROBUST_CONDITIONS: list[tuple[str, str, dict[str, Any]]] = [
+    ("0", "nominal", {}),
+    ("1", "mass +20 %", {"mass_scale": [1.2, 1.2]}),
+    ("2", "mass -20 %", {"mass_scale": [0.8, 0.8]}),
+    ("3", "front-right motor at 85 % thrust", {"thrust_scale": _FR_85}),
+    # 1 agent step: 20 ms at the 50 Hz of the PID and of the shipped policies.
+    ("4", "20 ms latency (1 step)", {"latency_steps": [1, 1]}),
+    ("5", "sensor noise", dict(ROBUST_NOISE)),
+    # The heavier vehicle with the weak motor (the least thrust margin), late and noisy.
+    ("6", "all: mass +20 %, motor 85 %, 20 ms, noise",
+     {"mass_scale": [1.2, 1.2], "thrust_scale": _FR_85, "latency_steps": [1, 1], **ROBUST_NOISE}),
+]
+# The references and their success rules, the same under every condition:
+# - RH, hover 30 s: no crash, mean 3-D error < 0.2 m and never more than 0.5 m off the point
+#   horizontally or vertically (station keeping; Q0's rule is a mean under 0.6 m).
+# - RF, figure-eight A 2 m in 8 s (what policies/quad-figure-eight.pt was trained on, Q4b):
+#   no crash and mean 3-D error < 0.4 m, a fifth of the amplitude.
+# - RX, in-place flip (Q8a): the flip rule, back within 0.5 m of the hover point 0.5 s after
+#   the turn, less than 1 m of height lost, no crash. The PID fails it even nominal (it ends
+#   ~0.8 m off); its metrics show how a perturbation changes the flip.
+_ROBUST_REFS = [
+    ("H", "hover:duration=30", "hover 30 s",
+     {"success_threshold": 0.2, "max_horizontal_m": 0.5, "max_vertical_m": 0.5}, True, ()),
+    ("F", "figure-eight:amplitude=2,period=8", "figure-eight A 2 m, 8 s",
+     {"success_threshold": 0.4}, True, ("vel_rmse_mps", "pos_max_h_m", "pos_max_v_m")),
+    ("X", "flip:n=1", "in-place flip", {}, False, ()),
+]
+ROBUSTNESS_SUITE: list[SuiteEntry] = [
+    SuiteEntry(f"R{ref}{cond}", spec, f"{label}, {what}", options=dict(opts),
+               position_defined=pos_defined, headline=headline,
+               env={"randomize": rz} if rz else {})
+    for ref, spec, label, opts, pos_defined, headline in _ROBUST_REFS
+    for cond, what, rz in ROBUST_CONDITIONS
+]
+
 SUITES: dict[str, list[SuiteEntry]] = {"standard": STANDARD_SUITE, "rc-heli": RC_HELI_SUITE,
-                                       "ah1s": AH1S_SUITE}
+                                       "ah1s": AH1S_SUITE, "robustness": ROBUSTNESS_SUITE}
 # The aircraft `flightrl eval --suite NAME` flies when --aircraft is not given.
-SUITE_AIRCRAFT: dict[str, str] = {"standard": "quadrotor", "rc-heli": "rc-heli", "ah1s": "ah1s"}
+SUITE_AIRCRAFT: dict[str, str] = {"standard": "quadrotor", "rc-heli": "rc-heli", "ah1s": "ah1s",
+                                  "robustness": "quadrotor"}
 
 DEFAULT_HEADLINE: dict[str, tuple[str, ...]] = {
     "tracking": ("vel_rmse_mps",),

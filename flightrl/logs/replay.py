@@ -16,7 +16,8 @@ file is not replayed but described (recording id, blueprint, rows per entity).
 
 Re-simulation (``--resimulate``): the env is rebuilt from the log (``ic.env_config``, the
 manoeuvre spec), reset with the log's seed (so the wind draws the same) and its exact initial
-state, and the logged actions are flown again through JSBSim. JSBSim is deterministic, so the
+state (and its domain-randomisation draws, ``ic.randomization``, when it has them), and the
+logged actions are flown again through JSBSim. JSBSim is deterministic, so the
 states must match to round-off; a divergence above ``TOLERANCE`` is an error naming the first
 step where it happened (exit 2).
 
@@ -43,6 +44,7 @@ import numpy as np
 
 from flightrl import flightlog
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
+from flightrl.envs.randomize import Randomization
 from flightrl.flightlog import FlightLog
 from flightrl.sim.jsbsim import InitialState
 
@@ -99,6 +101,7 @@ def env_config_from_log(log: FlightLog, source: str = "flight log") -> EnvConfig
     try:
         kw["reward"] = RewardWeights(**kw.get("reward", {}))
         kw["init"] = InitRanges(**kw.get("init", {}))
+        kw["randomize"] = Randomization(**(kw.get("randomize") or {}))
         cfg = EnvConfig(**kw)
     except TypeError as e:
         raise ValueError(f"{source}: bad env_config ({e})") from None
@@ -126,9 +129,19 @@ def _check_actions(log: FlightLog, env: FlightEnv, source: str) -> None:
                          f"{env.config.aircraft!r}")
 
 
-def _reset_like(env: FlightEnv, log: FlightLog, source: str) -> np.ndarray:
-    obs, _ = env.reset(seed=None if log.seed is None else int(log.seed),
-                       options={"initial_state": initial_state_from_log(log, source)})
+def _reset_like(env: FlightEnv, log: FlightLog, source: str,
+                randomization: bool = False) -> np.ndarray:
+    """Reset `env` as the logged episode began: its seed, its exact initial state and, with
+    `randomization` and when the log has them (``ic.randomization``), its domain-randomisation
+    draws."""
+    options = {"initial_state": initial_state_from_log(log, source)}
+    draws = (log.ic or {}).get("randomization")
+    if randomization and draws is not None:
+        options["randomization"] = draws
+    try:
+        obs, _ = env.reset(seed=None if log.seed is None else int(log.seed), options=options)
+    except ValueError as e:
+        raise ValueError(f"{source}: cannot rebuild the episode's randomisation ({e})") from None
     return obs
 
 
@@ -144,7 +157,7 @@ def resimulate(log: FlightLog, tolerance: float = TOLERANCE, source: str = "flig
     env = FlightEnv(config=env_config_from_log(log, source))
     try:
         _check_actions(log, env, source)
-        _reset_like(env, log, source)
+        _reset_like(env, log, source, randomization=True)
         n = log.n_steps
         sim = {f: np.full((n, 4 if f == "quat" else 3), np.nan) for f in STATE_FIELDS}
         reward = np.full(n, np.nan)

@@ -27,6 +27,11 @@ class AircraftSpec:
     max_rate rad/s, max_speed m/s, min_agl m: the crash bounds (extreme state, ground contact).
     prespin_s: how long the rotors spin up at hover before each episode starts.
     geometry: sizes used to draw the vehicle (metres).
+    Domain-randomisation knobs of the model (`flightrl.sim.perturb`; empty: the model has none):
+    perturb_pointmasses: indices of its 0 kg point masses (centre, x+, x-, y+, y-, z+, z-);
+    motor_names: the motors (rotors) that have a thrust and a time-constant knob, in order;
+    thrust_scale_props: each one's thrust-scale property (1 nominal); lag_c1_props: each one's
+    lag-filter c1 properties (1/s).
     """
 
     name: str
@@ -45,6 +50,10 @@ class AircraftSpec:
     prespin_s: float = 0.4
     start_agl: float = 2.0  # m, default height of the start point (EnvConfig.origin_agl=None)
     geometry: dict = field(default_factory=dict)
+    perturb_pointmasses: tuple[int, ...] = ()
+    motor_names: tuple[str, ...] = ()
+    thrust_scale_props: tuple[str, ...] = ()
+    lag_c1_props: tuple[tuple[str, ...], ...] = ()
 
     @property
     def n_controls(self) -> int:
@@ -105,6 +114,10 @@ QUADROTOR = QuadrotorSpec(
     min_agl=0.1,
     prespin_s=0.4,
     geometry={"kind": "quadrotor", "arm_length": 0.225, "rotor_radius": 0.127},
+    perturb_pointmasses=tuple(range(7)),
+    motor_names=("front-right", "rear-left", "front-left", "rear-right"),
+    thrust_scale_props=tuple(f"motors/thrust-scale[{i}]" for i in range(4)),
+    lag_c1_props=tuple((f"motors/speed-lag-c1[{i}]",) for i in range(4)),
 )
 
 # ------------------------------------------------------------------------------ helicopters
@@ -300,6 +313,11 @@ RC_HELI = HelicopterSpec(
     geometry={"kind": "helicopter", "main_rotor_radius": 0.79, "mast_height": 0.235,
               "tail_boom_length": 0.93, "tail_rotor_radius": 0.139,
               "fuselage_half_size": [0.35, 0.08, 0.15]},
+    perturb_pointmasses=tuple(range(7)),
+    motor_names=("main rotor", "tail rotor"),
+    thrust_scale_props=("fcs/main-rotor-pitch-scale", "fcs/tail-rotor-pitch-scale"),
+    lag_c1_props=(("fcs/collective-servo-c1", "fcs/cyclic-lateral-servo-c1",
+                   "fcs/cyclic-longitudinal-servo-c1"), ("fcs/tail-servo-c1",)),
 )
 
 
