@@ -1,6 +1,6 @@
 """A general tracking policy against the PID on reference families it never trained on.
 
-The benchmark of issue 4, bar 5, widened into a generalisation test. Every reference is written
+The general tracker's benchmark on references it never saw, widened into a generalisation test. Every reference is written
 to a CSV trajectory file (t, x, y, z, yaw, quaternion, velocity, body rates at 100 Hz, the format
 `flightrl manoeuvres` prints) and flown from that file through the evaluation API that
 `flightrl eval --trajectory FILE.csv` uses (`run_suite` on CSV entries), by the policy and by the
@@ -758,7 +758,7 @@ def write_report(out: Path, meta: dict, rows: list[dict], families: Sequence[str
     lines.append(srow("**all**", overall))
     if "suite" in summaries and "policy" in summaries["suite"]:
         w = summaries["suite"]["policy"]
-        lines += ["", f"Issue 4, bar 5 (policy success >= 80 % of the suite's position-defined "
+        lines += ["", f"The general tracker's success bar (policy success >= 80 % of the suite's position-defined "
                   f"episodes): {w['success']}/{w['n']} ({100 * w['rate']:.0f} %), "
                   f"{'met' if w['rate'] >= 0.8 else 'not met'}."]
     hover = next((r for r in rows if r["id"] == "Q0" and r.get("ratio") is not None), None)

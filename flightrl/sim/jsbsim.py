@@ -192,7 +192,7 @@ class Simulator:
         `hold_down`: keep the airframe fixed during the prespin (JSBSim `forces/hold-down`), so
         the rotors spool up in still air (helicopters)."""
         fdm = self.fdm
-        # --- hold-down prespin (helicopters, issue 6): the re-initialisation runs the rotor model
+        # --- hold-down prespin (helicopters): the re-initialisation runs the rotor model
         # once at the current initial condition, and FGRotor keeps that inflow, so start it from
         # the same state every time ---
         if hold_down:
@@ -205,7 +205,7 @@ class Simulator:
             self.run_ic()
             for name, value in controls.items():
                 self.set(name, value)
-            # --- hold-down prespin (helicopters, issue 6) ---
+            # --- hold-down prespin (helicopters) ---
             if hold_down:
                 fdm["forces/hold-down"] = 1.0
             for _ in range(int(round(prespin_s * self.sim_hz))):

@@ -3,7 +3,7 @@
 The environment writes the output of `Wind.step` into JSBSim every control step: the steady part
 into `atmosphere/wind-{north,east,down}-fps` and the time-varying part into
 `atmosphere/gust-{north,east,down}-fps` (see `enu_to_ned_fps`). JSBSim's own Dryden model is not
-used because it scales with airspeed and vanishes at hover (notes/jsbsim.md).
+used because it scales with airspeed and vanishes at hover.
 
 Spec strings (`make_wind`), components joined with `+`:
 
