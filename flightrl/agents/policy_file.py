@@ -34,7 +34,8 @@ from flightrl.agents.networks import make_actor
 FORMAT_VERSION = 1
 POLICY_FORMAT = f"flightrl-policy-v{FORMAT_VERSION}"
 # The env settings a policy's inputs and outputs depend on (EnvConfig field names), stored
-# under extra["env"] so that an evaluation builds the same interface.
+# under extra["env"] so that an evaluation builds the same interface. Domain randomisation
+# (`randomize`) is a training setting, not part of the interface: evaluations fly nominal.
 ENV_KEYS = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "lookahead_att", "action_scale",
             "max_pos_error", "pos_integral")
 
