@@ -184,9 +184,12 @@ def test_rerun_save_writes_one_rrd_per_episode(tmp_path):
         pytest.skip("RERUN=off")
     rec = evaluate("pid", "hover:duration=1", episodes=2, out_dir=tmp_path, rerun="save")
     rrds = sorted((tmp_path / "rerun").glob("*.rrd"))
-    assert [p.name for p in rrds] == ["hover_seed0.rrd", "hover_seed1.rrd"]
+    assert [p.name for p in rrds] == ["pid_quadrotor_hover_seed0.rrd", "pid_quadrotor_hover_seed1.rrd"]
     assert all(p.stat().st_size > 0 for p in rrds)
-    assert rec["episodes"][0]["rrd"] == "rerun/hover_seed0.rrd"
+    assert rec["episodes"][0]["rrd"] == "rerun/pid_quadrotor_hover_seed0.rrd"
+    again = evaluate("pid", "hover:duration=1", episodes=1, out_dir=tmp_path, rerun="save")
+    assert again["episodes"][0]["rrd"] == "rerun/pid_quadrotor_hover_seed0-2.rrd"  # kept both
+    assert len(list((tmp_path / "rerun").glob("*.rrd"))) == 3
 
 
 def test_load_actor_checks_the_observation_layout(tmp_path):

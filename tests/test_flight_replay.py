@@ -80,7 +80,8 @@ def test_replay_directory_writes_one_rrd_per_flight(flights, tmp_path, capsys):
         summary = read_rrd_summary(rrd)
         for entity in ("/world/vehicle", "/world/reference", "/plots/pos_error", "/plots/action"):
             assert summary[entity] == log.n_steps, entity
-        assert summary["/world/path/flown"] == 0  # static
+        assert summary["/world/path/flown/head"] == log.n_steps  # a trail that grows with time
+        assert summary["/world/termination"] == 1  # from the last step on
         info = read_rrd_info(rrd)
         assert info["has_blueprint"] and ("3D", "/world") in info["views"]
         pos = read_rrd_column(rrd, "/world/vehicle", "Transform3D:translation")

@@ -14,11 +14,17 @@ import rerun as rr
 from flightrl.flightlog import EpisodeRecorder, FlightLog
 from flightrl.frames import quat_from_euler
 from flightrl.viz.rerun import (
+    ARROW_S,
+    CRASH,
+    END,
+    TRAIL_PIECE,
     RerunSink,
     read_rrd_column,
     read_rrd_info,
+    read_rrd_rows,
     read_rrd_summary,
     recording_id,
+    series_names,
     vehicle_geometry,
 )
 
@@ -53,17 +59,18 @@ def synthetic_log(n: int = 300, aircraft: str = "quadrotor", extras: bool = True
     )
 
 
-TEMPORAL = {
+TEMPORAL = {  # one row per step
     "/world/vehicle", "/world/reference", "/world/velocity", "/world/wind", "/world/lookahead",
-    "/plots/pos_error", "/plots/speed", "/plots/attitude/roll", "/plots/attitude/pitch",
-    "/plots/attitude/yaw", "/plots/rates", "/plots/action", "/plots/reward", "/plots/rotor_rpm",
-    "/plots/wind", "/plots/training/q_value", "/plots/training/td_error",
+    "/world/path/flown/head", "/plots/pos_error", "/plots/speed", "/plots/attitude",
+    "/plots/euler", "/plots/rates", "/plots/action", "/plots/reward/total",
+    "/plots/reward/terms", "/plots/rotor_rpm", "/plots/wind", "/plots/training/q_value",
+    "/plots/training/td_error",
 }
 STATIC = {
     "/world", "/world/vehicle/arms", "/world/vehicle/rotors", "/world/vehicle/nose",
-    "/world/reference/marker", "/world/reference/axes", "/world/path/flown",
-    "/world/path/reference", "/world/termination",
+    "/world/reference/marker", "/world/reference/axes", "/world/path/reference", "/legend",
 }
+TIMED = {"/world/termination": 1, "/world/path/flown/done": 5}  # rows at given steps
 
 
 def free_port() -> int:
@@ -88,16 +95,17 @@ def test_save_writes_readable_recording(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temp files left
 
     summary = read_rrd_summary(path)
-    assert set(summary) == TEMPORAL | STATIC | {"/events"}
+    assert set(summary) == TEMPORAL | STATIC | set(TIMED) | {"/events"}
     assert {k: v for k, v in summary.items() if k in TEMPORAL} == {k: 300 for k in TEMPORAL}
     assert all(summary[k] == 0 for k in STATIC)
-    assert summary["/events"] == 4  # start, gust, phase, end
+    assert {k: summary[k] for k in TIMED} == TIMED
+    assert summary["/events"] == 4  # start, gust, phase, crash
 
     info = read_rrd_info(path)
     assert info["has_blueprint"]
     assert ("3D", "/world") in info["views"] and ("TextLog", "/events") in info["views"]
     assert {("TimeSeries", p) for p in ("/plots/pos_error", "/plots/action", "/plots/training",
-                                        "/plots/attitude/yaw")} <= set(info["views"])
+                                        "/plots/attitude", "/plots/euler")} <= set(info["views"])
     assert info["recording_ids"] == [recording_id("quad circle/ep 0")]
     props = info["properties"]
     assert props["recording"]["name"] == "quad circle/ep 0"
@@ -114,6 +122,8 @@ def test_save_writes_readable_recording(tmp_path):
                                log.lookahead, **F32)
     err = read_rrd_column(path, "/plots/pos_error", "Scalars:scalars")
     np.testing.assert_allclose(err[:, 0], np.linalg.norm(log.pos - log.ref_pos, axis=1), **F32)
+    np.testing.assert_allclose(read_rrd_column(path, "/world/velocity", "Arrows3D:vectors"),
+                               ARROW_S * log.vel, **F32)  # the distance flown in ARROW_S
 
 
 def test_helicopter_geometry_and_no_extras(tmp_path):
@@ -276,3 +286,232 @@ def test_reader_rejects_non_rrd(tmp_path):
     cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(ValueError, match=rf"{cut}: not a valid Rerun .rrd"):
         read_rrd_summary(cut)
+
+
+# --------------------------------------------------------------------------------------------
+# What a recording shows: attitude, layout, scene over time, events, files
+
+
+def _rgba(rgb) -> int:
+    """A Rerun colour as stored: packed 0xRRGGBBAA."""
+    r, g, b = rgb
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF
+
+
+def flip_log(n: int = 200) -> FlightLog:
+    """A 1 s forward flip (steps 50-150) of a vehicle that lags the reference by 5 steps,
+    ended by the time limit."""
+    t = np.arange(n) * 0.01
+    s = np.clip((t - 0.5) / 1.0, 0.0, 1.0)
+    theta = 2 * np.pi * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    lag = np.concatenate([np.zeros(5), theta[:-5]])
+    ref_quat = np.column_stack([np.cos(theta / 2), 0 * t, np.sin(theta / 2), 0 * t])
+    quat = np.column_stack([np.cos(lag / 2), 0 * t, np.sin(lag / 2), 0 * t])
+    pos = np.column_stack([0 * t, 0 * t, -0.5 * s])
+    z3 = np.zeros((n, 3))
+    return FlightLog(
+        t=t, pos=pos, vel=np.gradient(pos, t, axis=0), quat=quat, rates=z3, action=np.zeros((n, 4)),
+        reward=np.ones(n), ref_pos=z3, ref_vel=z3, ref_quat=ref_quat, ref_rates=z3,
+        aircraft="quadrotor", manoeuvre="flip:n=1,flip_time=1,hold=0.5", truncated=True,
+        reason="", action_names=["m1", "m2", "m3", "m4"])
+
+
+def _save(tmp_path, log: FlightLog, name: str = "ep"):
+    with RerunSink("save", directory=tmp_path) as sink:
+        return sink.log_episode(log, name)
+
+
+def test_blueprint_names_its_views_and_starts_with_the_time_panel_collapsed(tmp_path):
+    """Fewer, taller plots in four rows (tabs for the less used), the reward total apart from
+    its terms, a colour legend, every series named, the panels collapsed."""
+    log = synthetic_log()
+    info = read_rrd_info(_save(tmp_path, log))
+    names = info["view_names"]
+    assert names["scene (ENU)"] == ("3D", "/world")
+    assert names["attitude error and tilt (deg)"] == ("TimeSeries", "/plots/attitude")
+    assert names["roll, pitch, yaw (deg)"] == ("TimeSeries", "/plots/euler")  # a tracking task
+    assert names["body rates (deg/s)"] == ("TimeSeries", "/plots/rates")
+    assert names["reward"] == ("TimeSeries", "/plots/reward/total")
+    assert names["reward terms"] == ("TimeSeries", "/plots/reward/terms")
+    assert names["colours"] == ("TextDocument", "/legend")
+    assert names["events"] == ("TextLog", "/events")
+    assert info["panels"] == {"blueprint_panel": "collapsed", "selection_panel": "collapsed",
+                              "time_panel": "collapsed"}
+    path = tmp_path / "ep.rrd"
+    for entity, series in series_names(log).items():  # one name per stored series
+        (style,) = read_rrd_rows(path, entity, static=True)
+        stored = style["SeriesLines:names"]
+        assert (stored if isinstance(stored, list) else [stored]) == series
+        assert len(set(series)) == len(series) and all(series)
+        width = read_rrd_column(path, entity, "Scalars:scalars").reshape(log.n_steps, -1).shape[1]
+        assert width == len(series), entity
+    assert series_names(log)["/plots/pos_error"] == ["|e| m", "e_x m", "e_y m", "e_z m"]
+    assert len(series_names(log)["/plots/rates"]) == 6
+    (legend,) = read_rrd_rows(path, "/legend", static=True)
+    assert "blue" in legend["TextDocument:text"] and "orange" in legend["TextDocument:text"]
+
+
+def test_a_flip_plots_attitude_error_and_tilt_and_no_euler_angles(tmp_path):
+    """In a flip the Euler angles jump by 180-360 deg (it looked like a yaw turn); the main
+    attitude view is the geodesic error and the tilt of body z from the vertical."""
+    from flightrl.frames import geodesic_angle
+
+    log = flip_log()
+    path = _save(tmp_path, log)
+    assert "/plots/euler" not in read_rrd_summary(path)
+    assert "roll, pitch, yaw (deg)" not in read_rrd_info(path)["view_names"]
+    att = read_rrd_column(path, "/plots/attitude", "Scalars:scalars")  # error, tilt, ref tilt
+    np.testing.assert_allclose(att[:, 0], np.degrees(geodesic_angle(log.quat, log.ref_quat)),
+                               atol=2e-3)
+    assert att[:, 2].max() == pytest.approx(180.0, abs=0.5)  # upside down mid-flip
+    assert att[0, 1] == pytest.approx(0.0, abs=1e-3) and att[-1, 2] == pytest.approx(0.0, abs=1e-2)
+    assert att[:, 0].max() < 60.0  # 5 steps behind: a small error, never a 360 deg jump
+
+
+def test_the_trail_grows_with_time_and_the_end_marker_shows_from_the_end(tmp_path):
+    log = synthetic_log(230)
+    log.terminated, log.truncated, log.reason, log.success = False, True, "", True
+    path = _save(tmp_path, log)
+    head = read_rrd_rows(path, "/world/path/flown/head")
+    done = read_rrd_rows(path, "/world/path/flown/done")
+    assert [r["step"] for r in head] == list(range(230))
+    assert [r["step"] for r in done] == list(range(TRAIL_PIECE, 230, TRAIL_PIECE))
+    for i in (0, 1, TRAIL_PIECE - 1, TRAIL_PIECE, TRAIL_PIECE + 1, 137, 229):
+        before = [r for r in done if r["step"] <= i]  # latest-at step i
+        trail = np.asarray(head[i]["LineStrips3D:strips"])
+        if before:
+            trail = np.concatenate([np.asarray(before[-1]["LineStrips3D:strips"]), trail[1:]])
+        np.testing.assert_allclose(trail, log.pos[: i + 1], **F32)  # the path flown until i
+        assert head[i]["sim_time"] == pytest.approx(log.t[i])
+    (end,) = read_rrd_rows(path, "/world/termination")  # temporal: nothing before the end
+    assert end["step"] == 229 and end["sim_time"] == pytest.approx(log.t[-1])
+    assert end["Points3D:labels"] == "time limit" and end["Points3D:colors"] == _rgba(END)
+    np.testing.assert_allclose(end["Points3D:positions"], log.pos[-1], **F32)
+    texts = [r["TextLog:text"] for r in read_rrd_rows(path, "/events")]
+    assert texts[-1].startswith("end: time limit (success")
+
+
+def test_a_crash_is_marked_and_logged_with_its_reason(tmp_path):
+    log = synthetic_log(120)
+    log.reason = "ground contact"
+    path = _save(tmp_path, log)
+    (end,) = read_rrd_rows(path, "/world/termination")
+    assert end["step"] == 119 and end["Points3D:labels"] == "ground contact"
+    assert end["Points3D:colors"] == _rgba(CRASH)
+    last = read_rrd_rows(path, "/events")[-1]
+    assert last["TextLog:level"] == "ERROR" and last["step"] == 119
+    assert last["TextLog:text"].startswith("crash: ground contact at t = 1.19 s")
+
+
+def test_events_hold_the_manoeuvre_phases_and_what_log_event_adds(tmp_path):
+    """A flip's start, upside-down moment and end come from its parameters; `log_event` adds
+    lines to an open episode or to the run's own event log (events.rrd)."""
+    from flightrl.envs import FlightEnv
+    from flightrl.envs.recording import env_meta
+
+    env = FlightEnv(manoeuvre="flip", lead_in_s=0.5)
+    meta = env_meta(env)
+    env.close()
+    phases = [(e["t"], e["message"]) for e in meta["events"] if e["kind"] == "phase"]
+    assert phases[0] == (0.5, "the reference starts after a 0.5 s hover")
+    assert phases[1] == (1.5, "flip starts (1 turn in 0.5 s)")  # lead-in + hold
+    assert phases[-1] == (2.0, "flip ends (hover 1 s)")
+    assert [m for _, m in phases[2:-1]] == ["flip: upside down", "flip: upright again"]
+    assert 1.5 < phases[2][0] < 1.75 < phases[3][0] < 2.0
+
+    log = synthetic_log(300)
+    log.events = meta["events"]
+    rec = EpisodeRecorder()
+    with RerunSink("save", directory=tmp_path) as sink:
+        for i in range(120):
+            rec.append(t=log.t[i], pos=log.pos[i], vel=log.vel[i], quat=log.quat[i],
+                       rates=log.rates[i], action=log.action[i], reward=log.reward[i],
+                       ref_pos=log.ref_pos[i], ref_vel=log.ref_vel[i], ref_quat=log.ref_quat[i],
+                       ref_rates=log.ref_rates[i])
+        sink.log_chunk(rec.view(aircraft="quadrotor", events=meta["events"]), "ep")
+        sink.log_event("eval return 12.5 (success 3/5)", episode="ep")
+        sink.log_episode(log, "ep")
+        sink.log_event("eval at step 1000: return 12.5", step=1000, level="WARN")
+    rows = read_rrd_rows(tmp_path / "ep.rrd", "/events")
+    texts = [r["TextLog:text"] for r in rows]
+    for text in ("phase: flip starts (1 turn in 0.5 s)", "phase: flip: upside down",
+                 "phase: flip ends (hover 1 s)"):
+        assert text in texts
+    (note,) = [r for r in rows if r["TextLog:text"].startswith("eval return")]
+    assert note["step"] == 119 and note["sim_time"] == pytest.approx(log.t[119])
+    (run,) = read_rrd_rows(tmp_path / "events.rrd", "/events")
+    assert run["train_step"] == 1000 and run["TextLog:level"] == "WARN"
+    assert run["TextLog:text"] == "eval at step 1000: return 12.5"
+
+
+def test_recordings_never_replace_a_file_and_are_world_readable(tmp_path):
+    from flightrl import flightlog
+
+    old = os.umask(0o022)
+    try:
+        log = synthetic_log(30)
+        first = _save(tmp_path, log, "pid_quadrotor_circle_seed0")
+        again = _save(tmp_path, log, "pid_quadrotor_circle_seed0")
+        with RerunSink("save", directory=tmp_path) as sink:
+            third = sink.log_episode(log, "pid_quadrotor_circle_seed0")
+            fourth = sink.log_episode(log, "pid_quadrotor_circle_seed0")
+        assert [p.name for p in (first, again, third, fourth)] == [
+            "pid_quadrotor_circle_seed0.rrd", "pid_quadrotor_circle_seed0-2.rrd",
+            "pid_quadrotor_circle_seed0-3.rrd", "pid_quadrotor_circle_seed0-4.rrd"]
+        before = first.stat().st_ino
+        with RerunSink("save", directory=tmp_path, overwrite=True) as sink:
+            assert sink.log_episode(log, "pid_quadrotor_circle_seed0") == first
+        assert first.stat().st_ino != before  # replaced, as asked
+        npz = flightlog.save(log, tmp_path / "flight.npz")
+        for p in (first, again, third, fourth, npz):
+            assert p.stat().st_mode & 0o777 == 0o644, p
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+    finally:
+        os.umask(old)
+
+
+def _store_ids(path) -> dict[str, set[str]]:
+    """Store kind ("Recording" / "Blueprint") -> ids announced in a .rrd, from `rerun rrd print`
+    (rerun's own reader lists only stores with data: an empty recording would not show)."""
+    import re
+    import subprocess
+
+    out = subprocess.run(["rerun", "rrd", "print", str(path)], capture_output=True, text=True,
+                         timeout=60).stdout
+    ids: dict[str, set[str]] = {}
+    for kind, _app, rid in re.findall(r'StoreId\(\s*(\w+),\s*"([^"]*)",\s*"([^"]*)",?\s*\)', out):
+        ids.setdefault(kind, set()).add(rid)
+    ids["activations"] = set(re.findall(r"BlueprintActivationCommand\(.*?make_active: (\w+)", out))
+    return ids
+
+
+@pytest.mark.skipif(__import__("shutil").which("rerun") is None, reason="needs the rerun CLI")
+def test_serve_announces_only_the_episodes_and_makes_the_blueprint_active(tmp_path):
+    """The server's own stream used to announce an empty recording ("<unknown>" in the web
+    viewer), which a viewer then opened with a layout of its own: the blueprint never showed."""
+    import subprocess
+
+    sink = RerunSink("serve", grpc_port=0, memory_limit="64MiB")
+    out = tmp_path / "viewer.rrd"
+    try:
+        sink.log_episode(synthetic_log(60), "ep one")
+        sink.log_episode(synthetic_log(60), "ep two")
+        sink.flush()
+        # What a viewer that connects now receives, saved by the rerun CLI.
+        viewer = subprocess.Popen(["rerun", sink.url, "--save", str(out), "--bind", "127.0.0.1",
+                                   "--port", str(free_port())],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline, size = time.monotonic() + 30, -1
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            now = out.stat().st_size if out.exists() else -1
+            if now > 0 and now == size:
+                break
+            size = now
+        viewer.terminate()
+        viewer.wait(10)
+    finally:
+        sink.close()
+    ids = _store_ids(out)
+    assert ids["Recording"] == {recording_id("ep one"), recording_id("ep two")}
+    assert "true" in ids["activations"]  # the first episode's blueprint replaces any layout

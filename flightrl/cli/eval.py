@@ -71,6 +71,8 @@ def _command_line(args: argparse.Namespace, episodes: int, out: Path) -> str:
     if args.init:
         parts += ["--init", args.init]
     parts += ["--lead-in", f"{args.lead_in:g}", "--out", str(out)]
+    if args.origin_agl is not None:
+        parts += ["--origin-agl", f"{args.origin_agl:g}"]
     if args.rerun != "off":
         parts += ["--rerun", args.rerun]
     if args.workers > 1:
@@ -140,6 +142,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             rerun["directory"] = out / "rerun"
     command = _command_line(args, episodes, out)
     only = args.only.split(",") if args.only else None
+    if args.origin_agl is not None:  # a reference below the ground is refused by the env
+        par["env_overrides"] = {"origin_agl": args.origin_agl}
     if args.suite:
         result = run_suite(agent, args.suite, episodes, args.seed, args.aircraft, args.wind,
                            lead_in_s=args.lead_in, out_dir=out, rerun=rerun, only=only,
@@ -205,6 +209,10 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lead-in", type=float, default=DEFAULT_LEAD_IN_S, metavar="S",
                    help="hover lead-in before the reference, s, excluded from metrics "
                         "(default %(default)s)")
+    p.add_argument("--origin-agl", type=float, default=None, metavar="M",
+                   help="start height above the (flat) ground, m (default: the aircraft's, e.g. "
+                        "2 for the quadrotor); raise it for a reference that descends below "
+                        "its start")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default logs/eval/<agent>_<manoeuvre or suite>)")
     p.add_argument("--workers", type=int, default=1, metavar="N",

@@ -26,7 +26,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         before = {p: p.stat().st_ino for p in flights.glob("*.npz")}
     fly(aircraft=args.aircraft, manoeuvre=args.manoeuvre, controller=args.controller,
         wind=args.wind, seed=args.seed, duration=args.duration, rerun=args.rerun,
-        out=args.out, port=args.port, bind=args.bind, web=args.web, rerun_url=args.rerun_url)
+        out=args.out, port=args.port, bind=args.bind, web=args.web, rerun_url=args.rerun_url,
+        origin_agl=args.origin_agl)
     if args.video:  # --- --video: the saved flight log drawn by flightrl.viz.video ---
         from flightrl.viz.video import video_of_log
 
@@ -47,6 +48,10 @@ def register_cli(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wind", default="calm", metavar="SPEC", help="wind spec, e.g. steady:speed=3,dir=90")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial offset and the wind (>= 0)")
     p.add_argument("--duration", type=float, default=None, help="episode length s (default: the manoeuvre's)")
+    p.add_argument("--origin-agl", type=float, default=None, metavar="M",
+                   help="start height above the (flat) ground, m (default: the aircraft's, e.g. "
+                        "2 for the quadrotor); raise it for a reference that descends below "
+                        "its start")
     p.add_argument("--out", default="logs/fly", help="output directory for flight logs and recordings")
     p.add_argument("--video", default=None, metavar="PATH.mp4",
                    help="also write the flight as a video, .mp4 or .gif (25 fps, real time; "

@@ -302,6 +302,8 @@ class FlightEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
         self._ref = self._tabulate_reference()
+        if self._source is None:  # a ReferenceDistribution: each drawn reference, at reset
+            self._check_above_ground()
         low, high = np.asarray(a.control_low), np.asarray(a.control_high)
         self._hover_list = self.hover.tolist()
         self._span_up = (cfg.action_scale * (high - self.hover)).tolist()
@@ -338,6 +340,27 @@ class FlightEnv(gym.Env):
             out.append((name, i, i + n))
             i += n
         return out
+
+    def _check_above_ground(self) -> None:
+        """ValueError if the reference, flown from `config.origin_agl` m above flat ground, goes
+        lower than the aircraft's crash height (`AircraftSpec.min_agl`, m of its CG above the
+        ground): it would fly into the ground. The message gives the lowest point and the start
+        height it needs."""
+        z = self._ref["pos"][: self.max_steps + 1, 2]
+        lowest = float(np.min(z))
+        a, start = self.spec_aircraft, float(self.config.origin_agl)
+        if start + lowest >= a.min_agl - 1e-6:  # 1e-6 m: float rounding of the heights
+            return
+        need = math.ceil((a.min_agl - lowest) * 100.0 - 1e-6) / 100.0
+        t_low = float(self._ref["t"][int(np.argmin(z))])
+        spec = str(getattr(self.reference, "spec", self.config.manoeuvre))
+        low = start + lowest
+        where = f"{low:.2f} m above" if low >= 0.0 else f"{-low:.2f} m below"
+        raise ValueError(
+            f"the reference {spec} goes {-lowest:.2f} m below its start: its lowest point "
+            f"(t = {t_low:.2f} s) is {where} the ground when starting {start:g} m up, lower than "
+            f"{a.name}'s crash height {a.min_agl:g} m, so it would fly into the ground; start at "
+            f"least {need:g} m above the ground (origin_agl, --origin-agl {need:g})")
 
     def _tabulate_reference(self):
         """Sample the reference once, on the agent-step grid plus the look-ahead horizon."""
@@ -385,6 +408,7 @@ class FlightEnv(gym.Env):
         if self._source is not None:
             self.reference = self._source.draw(rng)
             self._ref = self._tabulate_reference()
+            self._check_above_ground()
         ref = self._ref
         k = 0
         if self.config.random_start > 0.0:

@@ -46,9 +46,32 @@ def env_meta(env: Any) -> dict:
         "vehicle": dict(env.spec_aircraft.geometry),
         "events": [{"t": float(e.t_start), "kind": e.kind,  # the wind runs on the episode clock
                     "message": f"{e.kind}: {e.peak_mps:g} m/s from {e.dir_deg:g} deg"}
-                   for e in env.wind.events],
+                   for e in env.wind.events] + phase_events(env),
         "ic": ic,
     }
+
+
+_PHASES: dict[str, list[tuple[float, str]]] = {}
+
+
+def phase_events(env: Any) -> list[dict]:
+    """The reference's phases (`Reference.phases`: flip start and end, laps, the roll-over into
+    inverted flight) as flight-log events of kind "phase", on the episode clock (t s = the
+    reference's own time + the lead-in), those within the episode only."""
+    env = env.unwrapped
+    ref, lead = env.reference, float(env.config.lead_in_s)
+    end = env.max_steps * env.dt
+    key = f"{type(ref).__name__}/{getattr(ref, 'spec', '')}"
+    phases = _PHASES.get(key)
+    if phases is None:  # computed once per reference spec (sampling it costs ~ms)
+        if len(_PHASES) > 256:
+            _PHASES.clear()
+        phases = _PHASES[key] = list(ref.phases()) if hasattr(ref, "phases") else []
+    out = [{"t": lead, "kind": "phase", "message": f"the reference starts after a {lead:g} s hover"}
+           ] if 0.0 < lead < end else []
+    out += [{"t": t + lead, "kind": "phase", "message": text}
+            for t, text in phases if 0.0 <= t + lead <= end]
+    return out
 
 
 def record_step(rec: EpisodeRecorder, env: Any, action: np.ndarray, reward: float,

@@ -14,12 +14,15 @@ from flightrl.evaluation.metrics import episode_metrics, track
 def fly(aircraft: str = "quadrotor", manoeuvre: str = "hover", controller: str = "pid",
         wind: str = "calm", seed: int = 0, duration: float | None = None, rerun: str = "off",
         out: str | Path = "logs/fly", port: int = 9876, bind: str | None = None, web: bool = False,
-        rerun_url: str | None = None, quiet: bool = False, wait: bool = True) -> dict:
+        rerun_url: str | None = None, quiet: bool = False, wait: bool = True,
+        origin_agl: float | None = None) -> dict:
     """Fly one episode; save its flight log under `out/flights/`; return the metrics dict.
+    `origin_agl`: the start's height above the ground, m (None: the aircraft's default).
 
     With ``rerun="serve"`` the recording is served (on `bind`, default 127.0.0.1) until Ctrl-C
     after the URL is printed (``wait=False``: stop serving at once, for tests)."""
-    env = FlightEnv(aircraft=aircraft, manoeuvre=manoeuvre, wind=wind, episode_s=duration)
+    env = FlightEnv(aircraft=aircraft, manoeuvre=manoeuvre, wind=wind, episode_s=duration,
+                    origin_agl=origin_agl)
     ctl = make_controller(controller, env)
     log = rollout(env, ctl, seed=seed, controller=controller)
     m = episode_metrics(track(log))

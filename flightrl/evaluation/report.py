@@ -37,7 +37,9 @@ Manoeuvre record (what `flightrl.evaluation.runner.evaluate` returns):
 
 Files under the output directory: ``eval.json``, ``summary.md`` (the summary table in
 Markdown with the command, date and machine), ``flights/<id>_seed<S>.npz`` (every episode,
-`flightrl.flightlog` format) and, with ``--rerun save``, ``rerun/<id>_seed<S>.rrd``.
+`flightrl.flightlog` format) and, with ``--rerun save``, ``rerun/<agent>_<aircraft>_<id>_seed<S>
+.rrd`` (`flightrl.evaluation.runner.recording_name`; a second run into the same directory
+writes ``...-2.rrd`` rather than replacing a recording).
 """
 
 from __future__ import annotations

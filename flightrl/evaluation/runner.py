@@ -236,6 +236,17 @@ def _fly_task(agent, entry, seeds, aircraft, env_overrides, lead_in_s, init):
     return fly_episodes(agent, entry, seeds, aircraft, env_overrides, lead_in_s, init)
 
 
+def recording_name(log: flightlog.FlightLog, entry_id: str, seed: int) -> str:
+    """The name of an episode's Rerun recording: ``<agent>_<aircraft>_<entry>_seed<S>``, the
+    agent being the controller's name or the policy file's ``<folder>-<stem>``, e.g.
+    ``pid_quadrotor_flip_seed0`` or ``run1-policy_quadrotor_Q0_seed3``."""
+    agent = str(log.controller or "agent")
+    if agent.endswith((".pt", ".pth")) or "/" in agent or os.sep in agent:
+        p = Path(agent)
+        agent = f"{p.parent.name}-{p.stem}" if p.parent.name else p.stem
+    return f"{agent}_{log.aircraft or 'aircraft'}_{entry_id}_seed{seed}"
+
+
 def _save_episode(log: flightlog.FlightLog, m: dict, entry_id: str, s: int, out_dir: Path | None,
                   sink: Any, t0: float) -> dict[str, Any]:
     """The episode object of a record; writes its flight log (and recording) when asked.
@@ -249,7 +260,7 @@ def _save_episode(log: flightlog.FlightLog, m: dict, entry_id: str, s: int, out_
         path = flightlog.save(log, out_dir / "flights" / f"{name}.npz")
         ep["flight_log"] = path.relative_to(out_dir).as_posix()
     if sink is not None:
-        rrd = sink.log_episode(log, name)
+        rrd = sink.log_episode(log, recording_name(log, entry_id, s))
         if rrd is not None:
             rrd = Path(rrd)
             ep["rrd"] = (rrd.relative_to(out_dir).as_posix()

@@ -284,7 +284,8 @@ def replay(path: str | os.PathLike, rerun: str = "save", out: str | os.PathLike 
     rows: list[dict] = []
     out_dir = Path(out) if out is not None else default_out(path)
     sink = RerunSink(rerun, directory=out_dir / "rerun" if rerun == "save" else None,
-                     url=rerun_url, grpc_port=port, bind=bind or DEFAULT_BIND, web=web)
+                     url=rerun_url, grpc_port=port, bind=bind or DEFAULT_BIND, web=web,
+                     overwrite=force)
     try:
         if not force:
             _refuse_overwrite([sink.recording_path(f.stem) for f, _ in logs])

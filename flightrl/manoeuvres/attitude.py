@@ -13,7 +13,7 @@ from typing import ClassVar
 import numpy as np
 
 from flightrl.frames import quat_from_axis_angle
-from flightrl.manoeuvres.base import RefSample, still_sample
+from flightrl.manoeuvres.base import RefSample, inverted_crossings, still_sample
 from flightrl.manoeuvres.params import Manoeuvre, param
 from flightrl.manoeuvres.profiles import PhaseProfile, blend_move, blend_there_and_back
 
@@ -57,6 +57,15 @@ class Flip(Manoeuvre):
         turn = 2.0 * np.pi * self.n
         return _about_axis(t, self.axis, turn * s, turn * s1)
 
+    def phases(self) -> list[tuple[float, str]]:
+        """Start and end of the turns, and each time the reference is upside down."""
+        t0, t1 = self.hold, self.hold + self.n * self.flip_time
+        turns = f"{self.n} turn{'s' if self.n > 1 else ''}"
+        out = [(t0, f"{self.name} starts ({turns} in {t1 - t0:g} s)")]
+        for t, down in inverted_crossings(self, t0, t1):
+            out.append((t, f"{self.name}: {'upside down' if down else 'upright again'}"))
+        return out + [(t1, f"{self.name} ends (hover {self.hold:g} s)")]
+
 
 @dataclass
 class Roll(Flip):
@@ -87,6 +96,12 @@ class Pirouette(Manoeuvre):
         yaw, yaw_rate, _, _ = self._profile(t)
         return _about_axis(t, (0.0, 0.0, 1.0), yaw, yaw_rate, yaw=yaw)
 
+    def phases(self) -> list[tuple[float, str]]:
+        """Start and end of the yaw turn."""
+        turns = f"{self.turns:g} turn{'' if self.turns == 1 else 's'}"
+        return [(self.hold, f"pirouette starts ({turns})"),
+                (self._profile.end, "pirouette ends")]
+
 
 @dataclass
 class InvertedHover(Manoeuvre):
@@ -104,3 +119,11 @@ class InvertedHover(Manoeuvre):
         back = self.hold + self.roll_time + self.inverted_time
         s, s1, _, _ = blend_there_and_back(t, self.hold, back, self.roll_time)
         return _about_axis(t, (1.0, 0.0, 0.0), np.pi * s, np.pi * s1)
+
+    def phases(self) -> list[tuple[float, str]]:
+        """The roll-over into inverted flight, the inverted hold and the roll back."""
+        back = self.hold + self.roll_time + self.inverted_time
+        return [(self.hold, f"roll-over into inverted flight ({self.roll_time:g} s)"),
+                (self.hold + self.roll_time, f"inverted hover ({self.inverted_time:g} s)"),
+                (back, f"roll back upright ({self.roll_time:g} s)"),
+                (back + self.roll_time, "upright hover")]

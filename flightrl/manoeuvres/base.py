@@ -58,6 +58,27 @@ class Reference:
     def _sample(self, t: np.ndarray) -> RefSample:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def phases(self) -> list[tuple[float, str]]:
+        """The manoeuvre's phases as (t, text), t in s on the reference's clock (0 = its start),
+        in time order: when a flip, a lap or a roll-over starts and ends. Empty here (a reference
+        without named phases)."""
+        return []
+
+
+def inverted_crossings(ref: Reference, t0: float, t1: float, n: int = 2001) -> list[tuple[float, bool]]:
+    """Times in s in [t0, t1] when the reference's body z axis crosses the horizontal, and
+    whether it goes upside down (True: tilt rises past 90 deg) or upright again (False)."""
+    t = np.linspace(t0, t1, n)
+    q = ref.sample(t).quat
+    up = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)  # world z component of body z
+    upright = up > 0.0
+    out = []
+    for i in np.flatnonzero(upright[1:] != upright[:-1]):
+        a, b = up[i], up[i + 1]
+        tc = t[i] + (t[i + 1] - t[i]) * (a / (a - b) if a != b else 0.0)
+        out.append((float(tc), bool(upright[i])))
+    return out
+
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi) rad."""

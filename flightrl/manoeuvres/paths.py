@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from flightrl.manoeuvres.base import RefSample, wrap_angle
+from flightrl.manoeuvres.base import RefSample, inverted_crossings, wrap_angle
 from flightrl.manoeuvres.flatness import G, flat_attitude
 from flightrl.manoeuvres.params import Manoeuvre, param
 from flightrl.manoeuvres.profiles import PhaseProfile
@@ -32,6 +32,7 @@ class PathManoeuvre(Manoeuvre):
     """
 
     yaw_convention: str = "zyx"
+    lap_word: ClassVar[str] = "lap"  # what one 2 pi of phase is called in `phases`
     ramp: float
     hold: float
 
@@ -73,6 +74,25 @@ class PathManoeuvre(Manoeuvre):
         yaw = self.yaw_gain * ph[:, 0]
         quat, rates = flat_attitude(acc, jerk, yaw, self.yaw_gain * d1[:, 0], self.yaw_convention)
         return RefSample(t, c0, vel, acc, quat, rates, wrap_angle(yaw))
+
+    def phases(self) -> list[tuple[float, str]]:
+        """Start and end of the motion, each completed lap (2 pi of phase) and each time the
+        reference is upside down."""
+        prof = self._profile
+        t = np.linspace(prof.start, prof.end, 4001)
+        phase = prof(t)[0]
+        laps = int(np.floor(prof.total / (2.0 * np.pi) + 1e-9))
+        word = self.lap_word
+        n = prof.total / (2.0 * np.pi)
+        out = [(prof.start, f"{self.name} starts ({n:g} {word}{'' if n == 1 else 's'})")]
+        for k in range(1, laps + 1):
+            tk = float(np.interp(2.0 * np.pi * k, phase, t))
+            if tk < prof.end - 1e-6:
+                out.append((tk, f"{word} {k} of {laps} done"))
+        out += [(tc, f"{self.name}: {'upside down' if down else 'upright again'}")
+                for tc, down in inverted_crossings(self, prof.start, prof.end)]
+        out.append((prof.end, f"{self.name} ends"))
+        return sorted(out, key=lambda e: e[0])
 
 
 def _stack(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -166,6 +186,7 @@ class Helix(PathManoeuvre):
     """Climbing circle (helix), counter-clockwise, starting at heading 0."""
 
     name: ClassVar[str] = "helix"
+    lap_word: ClassVar[str] = "turn"
     radius: float = param(2.0, "m", "radius", low=0.0, strict=True)
     period: float = param(8.0, "s", "time per lap at cruise", low=0.0, strict=True)
     climb: float = param(0.5, "m/s", "climb rate at cruise (negative descends)")
@@ -219,6 +240,7 @@ class PowerLoop(PathManoeuvre):
     """Vertical loop in the x-z plane: forward, up and over (inverted at the top)."""
 
     name: ClassVar[str] = "power-loop"
+    lap_word: ClassVar[str] = "loop"
     radius: float = param(1.5, "m", "loop radius", low=0.0, strict=True)
     speed: float = param(4.5, "m/s", "cruise path speed", low=0.0, strict=True)
     loops: int = param(1, "", "number of loops", low=1)
