@@ -2,7 +2,10 @@
 
 import json
 import os
+import re
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -214,3 +217,151 @@ def test_default_training_reaches_the_hover_bar(tmp_path):
     agg = json.loads((tmp_path / "eval" / "eval.json").read_text())["manoeuvres"]["hover"]["aggregate"]
     assert agg["n_episodes"] == 20 and agg["crash_count"] == 0 and agg["success_count"] == 20
     assert agg["metrics"]["pos_rmse_m"]["mean"] <= 0.10, agg["metrics"]["pos_rmse_m"]
+
+
+# ------------------------------------------------------------------ run names and the run lock
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "flightrl.cli", "train", *args, "--no-progress"],
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(pred, proc: subprocess.Popen, timeout: float = 300) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert proc.poll() is None, f"the trainer exited early: {proc.stderr.read()}"
+        assert time.monotonic() < deadline, "timed out waiting for the trainer"
+        time.sleep(0.1)
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("flightrl: error: "), err
+    return err[0]
+
+
+@pytest.mark.parametrize("name", ["..", ".", "../up", "a/b", "", "two words"])
+def test_a_run_name_is_one_folder_name(tmp_path, capsys, name):
+    """`--run ..` used to train into the folder above logs/."""
+    cfg = _config(tmp_path, steps=300)
+    assert main(["train", "--config", str(cfg), "--run", name, "--no-progress"]) == 2
+    assert "train.run must be a folder name" in _one_error_line(capsys)
+    assert [p.name for p in tmp_path.iterdir()] == ["fast.toml"]  # nothing written anywhere
+
+
+def test_a_second_run_on_a_busy_directory_is_refused_naming_the_pid(tmp_path, capsys):
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(FAST.format(steps=200_000, logdir=tmp_path / "logs").replace(
+        "checkpoint_every = 1000", "checkpoint_every = 1000000"))
+    short = _config(tmp_path, steps=300)  # the second start, were it let in, would end soon
+    run = tmp_path / "logs" / "busy"
+    proc = _spawn("--config", str(cfg), "--run", "busy")
+    try:
+        _wait_for(lambda: (run / "metrics.jsonl").is_file(), proc)
+        before = (run / "metrics.jsonl").read_bytes()
+        for argv in (["--config", str(short), "--run", "busy"], ["--resume", str(run)]):
+            assert main(["train", *argv, "--no-progress"]) == 2
+            line = _one_error_line(capsys)
+            assert f"run directory {run} is in use by another flightrl process (pid {proc.pid}" in line
+        assert (run / "metrics.jsonl").read_bytes().startswith(before)  # only the live run wrote
+        assert (run / "lock").read_text().split()[0] == str(proc.pid)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert not (run / "lock").exists()
+
+
+def test_the_lock_of_a_dead_process_is_taken_over(tmp_path, capsys):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    run = tmp_path / "logs" / "stale"
+    run.mkdir(parents=True)
+    (run / "lock").write_text(f"{dead.pid} {socket.gethostname()}\n")
+    cfg = _config(tmp_path, steps=300)
+    assert main(["train", "--config", str(cfg), "--run", "stale", "--no-progress"]) == 0
+    assert f"took over the lock of pid {dead.pid}, which is no longer running" in capsys.readouterr().err
+    assert not (run / "lock").exists()
+
+
+# --------------------------------------------------------------------- checkpoints on --resume
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("finished")
+    assert main(["train", "--config", str(_config(base, steps=1000)), "--run", "f", "--no-progress"]) == 0
+    return base / "logs" / "f"
+
+
+def _copy_run(run: Path, dest: Path, steps: int) -> Path:
+    shutil.copytree(run, dest)
+    cfg = dest / "config.toml"
+    cfg.write_text(re.sub(r"(?m)^steps = \d+$", f"steps = {steps}", cfg.read_text(), count=1))
+    return dest
+
+
+def _first(d: dict) -> str:
+    return next(iter(d))
+
+
+def _nan_first(d: dict) -> None:
+    k = _first(d)
+    d[k] = d[k].clone()
+    d[k].view(-1)[0] = float("nan")
+
+
+CKPT_EDITS = {  # name -> (edit of the checkpoint dict, words of the refusal)
+    "actor-shape": (lambda c: c["agent"]["actor"].__setitem__(
+        _first(c["agent"]["actor"]), torch.zeros(5, 7)), "has shape (5, 7), the run's config gives"),
+    "critic-nan": (lambda c: _nan_first(c["agent"]["critic"]), "non-finite"),
+    "target-inf": (lambda c: c["agent"]["actor_target"].__setitem__(
+        _first(c["agent"]["actor_target"]),
+        torch.full_like(c["agent"]["actor_target"][_first(c["agent"]["actor_target"])], float("inf"))),
+        "non-finite"),
+    "adam-moment-shape": (lambda c: next(iter(c["agent"]["critic_opt"]["state"].values())).__setitem__(
+        "exp_avg", torch.zeros(3)), "critic_opt.state"),
+    "negative-step": (lambda c: c.__setitem__("step", -5), "step = -5"),
+    "fractional-episodes": (lambda c: c.__setitem__("episodes", 2.5), "episodes = 2.5"),
+    "negative-updates": (lambda c: c["agent"].__setitem__("n_updates", -1), "n_updates = -1"),
+    "buffer-outside": (lambda c: c.__setitem__("buffer_file", "../../outside.npz"), "buffer_file"),
+    "nan-best": (lambda c: c.__setitem__("best", float("nan")), "best = nan"),
+}
+
+
+@pytest.mark.parametrize("edit", list(CKPT_EDITS))
+def test_a_checkpoint_that_does_not_fit_is_refused_before_anything_is_loaded(finished_run, tmp_path,
+                                                                            capsys, edit):
+    run = _copy_run(finished_run, tmp_path / "run", steps=1300)
+    last = run / "checkpoints" / "last.pt"
+    ckpt = torch.load(last, weights_only=True)
+    if edit == "buffer-outside":  # a real buffer where the path points: it must not be read
+        shutil.copy(run / "checkpoints" / ckpt["buffer_file"], tmp_path / "outside.npz")
+    change, words = CKPT_EDITS[edit]
+    change(ckpt)
+    torch.save(ckpt, last)
+    before = {p.name: p.read_bytes() for p in (run / "checkpoints").iterdir()}
+    metrics = (run / "metrics.jsonl").read_bytes()
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    line = _one_error_line(capsys)
+    assert str(last) in line and words in line, line
+    assert {p.name: p.read_bytes() for p in (run / "checkpoints").iterdir()} == before
+    assert (run / "metrics.jsonl").read_bytes() == metrics  # not even a "resume" row
+    assert not (run / "lock").exists()
+
+
+def test_orphan_replay_buffers_are_removed_when_a_run_resumes(finished_run, tmp_path):
+    """A full disk between the buffer write and last.pt leaves a buffer-N.npz last.pt does not
+    name; the next start removes it (before its first checkpoint)."""
+    run = _copy_run(finished_run, tmp_path / "run", steps=200_000)
+    cfg = run / "config.toml"
+    cfg.write_text(cfg.read_text().replace("checkpoint_every = 1000", "checkpoint_every = 1000000"))
+    ckpt_dir = run / "checkpoints"
+    named = load_checkpoint(ckpt_dir / "last.pt")["buffer_file"]
+    orphan = ckpt_dir / "buffer-1500.npz"
+    shutil.copy(ckpt_dir / named, orphan)
+    proc = _spawn("--resume", str(run))
+    try:
+        _wait_for(lambda: '"kind": "resume"' in (run / "metrics.jsonl").read_text(), proc)
+        assert not orphan.exists() and (ckpt_dir / named).is_file()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err

@@ -4,8 +4,8 @@
                    [--steps N] [--seed S] [--envs N] [--run NAME] [--resume RUN_DIR]
                    [--rerun off|save|serve|connect]
 
-With no flags it trains the embedded default: a quadrotor hover policy. The run directory
-`logs/<run>/` holds:
+With no flags it trains the embedded default: a quadrotor hover policy. The run directory `logs/<run>/` (`--run NAME`: one folder name of letters, digits, '-', '_'
+and '.') holds:
 
     config.toml       the full resolved config
     metrics.jsonl     one JSON object per line: kind "train" (losses, Q, TD error, reward terms,
@@ -15,6 +15,7 @@ With no flags it trains the embedded default: a quadrotor hover policy. The run 
     policy.pt         the best policy by evaluation (actor + observation spec), for `flightrl eval`
     policy_last.pt    the latest policy
     eval/             evaluation flight logs and recordings
+    lock              while the run is on: its pid (a second run on the directory is refused)
 
 Ctrl-C or SIGTERM stops the run after a final checkpoint (exit code 130 for Ctrl-C, 0 for
 SIGTERM); `--resume logs/<run>` continues it. `--algo q-table | model-vi | dqn` trains on the
@@ -38,9 +39,6 @@ def register_cli(sub) -> None:
     p.add_argument("--aircraft", help="aircraft name (env.aircraft)")
     p.add_argument("--manoeuvre", metavar="SPEC", help="manoeuvre spec or CSV (env.manoeuvre)")
     p.add_argument("--wind", metavar="SPEC", help="wind spec (env.wind)")
-    p.add_argument("--origin-agl", type=float, metavar="M",
-                   help="start height above the (flat) ground, m (env.origin_agl; default: the "
-                        "aircraft's); raise it for a reference that descends below its start")
     p.add_argument("--algo", choices=sorted(PRESETS) + list(DISCRETE_ALGOS),
                    help="ddpg or td3 preset, or a discrete-control algo: q-table, model-vi, dqn "
                         "(train.algo; see flightrl/training/discrete.py)")
@@ -49,7 +47,7 @@ def register_cli(sub) -> None:
     p.add_argument("--steps", type=int, help="env steps to train (train.steps)")
     p.add_argument("--seed", type=int, help="seed of torch, numpy and the envs (train.seed)")
     p.add_argument("--envs", type=int, help="parallel environments (train.envs)")
-    p.add_argument("--run", help="run name: output goes to logs/<run>/")
+    p.add_argument("--run", help="run name: output goes to logs/<run>/ (one folder name)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--prefill", metavar="DIR", help="flight logs (directory or glob) to load "
@@ -60,14 +58,13 @@ def register_cli(sub) -> None:
 
 def _cmd_train(args) -> int:
     env = {k: v for k, v in (("aircraft", args.aircraft), ("manoeuvre", args.manoeuvre),
-                             ("wind", args.wind), ("origin_agl", args.origin_agl)) if v is not None}
+                             ("wind", args.wind)) if v is not None}
     train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                  ("envs", args.envs)) if v is not None}
     if args.prefill:  # --prefill (flightrl.logs.replay)
         train_o["prefill"] = args.prefill
     if is_discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
         for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),
-                            ("--origin-agl", args.origin_agl),
                             ("--rerun", None if args.rerun == "off" else args.rerun)):
             if value is not None:
                 raise ValueError(f"{flag} is not used by the discrete-control algos (q-table, model-vi, dqn)")

@@ -21,7 +21,7 @@ replay buffer; RNG states; step), `policy.npz` (q-table, model-vi) or `policy.pt
 best deterministic argmax controller by evaluation, and `policy_last.*`. `--resume logs/<run>`
 continues from the last checkpoint. Evaluation (`flightrl.evaluation.discrete`):
 `eval_episodes` episodes with seeds 10_000 + i, the greedy controller; `flightrl eval --policy
-logs/<run>/policy.npz` runs it again. The loop (signals, run directory, metrics.jsonl,
+logs/<run>/policy.npz` runs it again. The loop (signals, run directory and lock, metrics.jsonl,
 cadence) is `flightrl.training.loop.RunLoop`; `DiscreteTrainer` is its task.
 """
 
@@ -52,8 +52,9 @@ from flightrl.evaluation.discrete import (  # noqa: F401  (ALT_BAR_M, ALT_HOLD_S
     json_safe,
     make_env,
 )
+from flightrl.training.checkpoint import bad, check_agent_state, check_count, check_score
 from flightrl.training.config import from_dict, load_toml, to_toml
-from flightrl.training.loop import Cadence, EvalResult, Hooks, RunLoop
+from flightrl.training.loop import Cadence, EvalResult, Hooks, RunLoop, check_run_name
 
 ALGOS = ("q-table", "model-vi", "dqn")
 
@@ -82,11 +83,11 @@ class DiscreteTrainSettings:
             (min(self.eval_every, self.log_every, self.checkpoint_every) > 0,
              "eval_every, log_every and checkpoint_every must be > 0"),
             (self.eval_episodes >= 1 and self.torch_threads >= 1, "need eval_episodes >= 1, torch_threads >= 1"),
-            (bool(self.run) and "/" not in self.run, "run must be a non-empty name without '/'"),
         ]
         for ok, msg in checks:
             if not ok:
                 raise ValueError(f"train.{msg}")
+        check_run_name(self.run, "train.run")
 
 
 @dataclass
@@ -151,6 +152,8 @@ class DiscreteTrainer:
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
                      hooks=self.hooks) as loop:
             self.loop = loop
+            if self.resume:  # before the checkpoint is read
+                loop.lock()
             torch.set_num_threads(t.torch_threads)
             self.env = make_env(t.env_id, cfg.env)
             try:
@@ -294,25 +297,48 @@ class DiscreteTrainer:
             agent.save(self.ckpt_dir / "last.npz", meta, store.arrays() if store is not None else None)
 
     def _restore(self, agent, store) -> tuple[int, float, int]:
+        """Load the last checkpoint into the fresh `agent` (and buffer or model), after checking
+        its counters, shapes and values."""
         if isinstance(agent, DQN):
             path = self.ckpt_dir / "last.pt"
             if not path.is_file():
                 raise FileNotFoundError(f"no checkpoint at {path}")
-            ckpt = torch.load(path, map_location="cpu", weights_only=True)
-            agent.load_state_dict(ckpt["agent"])
+            try:
+                ckpt = torch.load(path, map_location="cpu", weights_only=True)
+            except Exception as e:
+                raise ValueError(f"{path}: corrupt or unreadable checkpoint ({type(e).__name__}: {e})") from None
+            if not isinstance(ckpt, dict) or not {"agent", "step", "best", "episodes"} <= set(ckpt):
+                raise ValueError(f"{path}: not a flightrl dqn checkpoint")
+            meta = self._check_meta(ckpt, path)
+            check_agent_state(ckpt["agent"], agent, path)
+            try:
+                agent.load_state_dict(ckpt["agent"])
+            except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as e:
+                raise bad(path, str(e).splitlines()[0] if str(e) else type(e).__name__) from None
             store.load(self.ckpt_dir / "buffer.npz")
-            meta = ckpt
         else:
             path = self.ckpt_dir / "last.npz"
             table, meta, arrays = QTable.load(path)
+            meta = self._check_meta(meta, path)
             if table.q.shape != agent.q.shape:
                 raise ValueError(f"{path}: table of shape {table.q.shape}, this env needs {agent.q.shape}")
+            if np.any(table.n < 0):
+                raise bad(path, "the visit counts hold negative values")
             agent.q[:], agent.n[:] = table.q, table.n
             agent.rng.bit_generator.state = table.rng.bit_generator.state
             if store is not None:
                 store.load_arrays(arrays)
         print(f"restored {path} at step {meta['step']}", file=sys.stderr)
         return int(meta["step"]), float(meta["best"]), int(meta["episodes"])
+
+    @staticmethod
+    def _check_meta(meta, path: Path) -> dict:
+        if not isinstance(meta, dict) or not {"step", "best", "episodes"} <= set(meta):
+            raise bad(path, "step, best or episodes missing")
+        check_count(meta["step"], "step", path)
+        check_count(meta["episodes"], "episodes", path)
+        check_score(meta["best"], "best", path)
+        return meta
 
 
 def _table_gap(q_plan: np.ndarray, q_learn: np.ndarray, n: np.ndarray) -> dict:
@@ -351,7 +377,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
             raise FileNotFoundError(f"--resume {resume}: no config.toml in that run directory")
         cfg = resolve_config(str(cfg_path), overrides)
     else:
-        if run:
+        if run is not None:
             overrides.setdefault("train", {})["run"] = run
         cfg = resolve_config(config, overrides)
         run_dir = Path(cfg.train.logdir) / cfg.train.run

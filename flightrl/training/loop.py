@@ -4,7 +4,7 @@
 
 - the run directory: created only once the run's checks have passed (a refused config leaves
   none), probed for writing, cleared of the temp files of killed processes, `config.toml`
-  written;
+  written, and held under an exclusive `RunLock` for the run's life;
 - `metrics.jsonl` (`MetricsLog`), with a "resume" row where a resumed run restarts;
 - SIGINT and SIGTERM: the first one stops the run cleanly (the loop finishes its iteration, then
   the final checkpoint); later ones are ignored, so a second Ctrl-C cannot cut that short;
@@ -20,9 +20,12 @@ evaluations to Ray Tune and stops a trial at the bar).
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -30,6 +33,16 @@ from pathlib import Path
 from typing import Protocol
 
 from flightrl import atomic
+
+# A run name is one folder name: no separators, no "." / "..", nothing a shell would mangle.
+RUN_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def check_run_name(name: object, key: str = "run") -> None:
+    """ValueError unless `name` is a single path component of letters, digits and `-_.`."""
+    if not (isinstance(name, str) and RUN_NAME.fullmatch(name) and name not in (".", "..")):
+        raise ValueError(f"{key} must be a folder name of letters, digits, '-', '_' and '.' "
+                         f"(not '.' or '..'), got {name!r}")
 
 
 # ------------------------------------------------------------------------------- metrics log
@@ -100,6 +113,133 @@ def sweep_temp_files(*dirs: Path) -> None:
                 p.unlink(missing_ok=True)
 
 
+class RunDirectoryBusy(ValueError):
+    """Another live process holds the run directory's lock."""
+
+
+_HELD_LOCKS: set[int] = set()  # file descriptors of the locks this process holds
+
+
+def _forget_locks_in_child() -> None:
+    """After a fork: close the child's copies of the lock files (the parent still holds the
+    locks). A child that kept one open would keep the lock after the trainer is killed."""
+    for fd in list(_HELD_LOCKS):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _HELD_LOCKS.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_locks_in_child)
+
+
+def _flock(fd: int) -> bool | None:
+    """Try to take an exclusive flock: True, False (another process holds it) or None (this
+    platform or file system has no flock)."""
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            return False
+        return None
+    return True
+
+
+class RunLock:
+    """An exclusive lock on a run directory for the run's life: the file `lock` in it holds the
+    owner's pid and host, under an `fcntl.flock` that the kernel drops when the owner dies.
+
+    A second trainer on the same directory is refused with the owner's pid. A lock file left
+    by a killed run (its flock gone with the process, or, where there is no flock, its pid no
+    longer running on this host) is taken over. Released (the file removed) by `release`."""
+
+    NAME = "lock"
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = Path(run_dir)
+        self.path = self.run_dir / self.NAME
+        self.fd: int | None = None
+        self.stale: str | None = None  # the owner of the lock file this lock took over
+
+    def _error(self, e: OSError) -> OSError:
+        return OSError(f"cannot lock run directory {self.run_dir}: {e.strerror or e}")
+
+    def acquire(self) -> RunLock:
+        me = f"{os.getpid()} {socket.gethostname()}"
+        for _ in range(10):  # retried only while an owner removes the file under us
+            created = False
+            try:
+                try:
+                    fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
+                    created = True
+                except FileExistsError:
+                    fd = os.open(self.path, os.O_RDWR | os.O_CLOEXEC)
+            except FileNotFoundError:
+                continue  # removed between the two opens
+            except OSError as e:
+                raise self._error(e) from None
+            locked = None
+            try:
+                locked = _flock(fd)
+                owner = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+                pid = int(owner[0]) if owner and owner[0].isdigit() else None
+                host = owner[1] if len(owner) > 1 else ""
+                mine = host in ("", socket.gethostname())
+                if locked is False or (locked is None and pid not in (None, os.getpid())
+                                       and (not mine or pid_alive(pid))):
+                    where = f" on {host}" if host and not mine else ""
+                    who = f"pid {pid}{where}" if pid is not None else "another process"
+                    raise RunDirectoryBusy(
+                        f"run directory {self.run_dir} is in use by another flightrl process "
+                        f"({who}, see {self.path}): wait for it to end or stop it first")
+                try:
+                    same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+                except FileNotFoundError:
+                    same = False
+                if not same:  # its owner released it (removed the file) meanwhile: start over
+                    os.close(fd)
+                    continue
+                if pid is not None and pid != os.getpid():
+                    self.stale = f"pid {pid}" + (f" on {host}" if host and not mine else "")
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, (me + "\n").encode(), 0)
+            except BaseException as e:
+                if created and locked is not False:  # ours: a file another process locks stays
+                    self.path.unlink(missing_ok=True)
+                os.close(fd)
+                if isinstance(e, OSError):
+                    raise self._error(e) from None
+                raise
+            self.fd = fd
+            _HELD_LOCKS.add(fd)
+            return self
+        raise OSError(f"cannot lock run directory {self.run_dir}: {self.path} keeps changing")
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            if os.path.samestat(os.fstat(self.fd), os.stat(self.path)):
+                self.path.unlink()
+        except OSError:
+            pass
+        _HELD_LOCKS.discard(self.fd)
+        os.close(self.fd)
+        self.fd = None
+
+    def __del__(self) -> None:
+        try:
+            self.release()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
 def progress_bar(total: int, initial: int, enabled: bool):
     """The tqdm bar of a run, on stderr (disabled: a bar that prints nothing)."""
     from tqdm import tqdm
@@ -168,7 +308,8 @@ class Task(Protocol):
 class RunLoop:
     """One run's directory, log, signals, progress bar and cadence (see the module doc).
 
-    Use as a context manager: leaving it closes the metrics log, whatever happened."""
+    Use as a context manager: leaving it closes the metrics log and releases the lock, whatever
+    happened."""
 
     def __init__(self, run_dir: Path, cadence: Cadence, *, resume: bool = False,
                  progress: bool = True, hooks: tuple[Hooks, ...] | list[Hooks] = ()):
@@ -185,6 +326,7 @@ class RunLoop:
         self.start_step = 0
         self.next_log = self.next_eval = self.next_ckpt = 0
         self.t_start = time.perf_counter()
+        self._lock: RunLock | None = None
 
     # ------------------------------------------------------------------------- directory
     def __enter__(self) -> RunLoop:
@@ -193,8 +335,17 @@ class RunLoop:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def lock(self) -> None:
+        """Take the run directory's lock (it must exist); a no-op if this loop holds it."""
+        if self._lock is not None:
+            return
+        self._lock = RunLock(self.run_dir).acquire()
+        if self._lock.stale:
+            print(f"run directory {self.run_dir}: took over the lock of {self._lock.stale}, "
+                  "which is no longer running", file=sys.stderr)
+
     def open(self, config_toml: str | None, step: int = 0) -> MetricsLog:
-        """Create the run directory, write `config_toml` (a fresh run) and open the
+        """Create and lock the run directory, write `config_toml` (a fresh run) and open the
         metrics log ("resume" row at `step` for a resumed run). Call after every check: a
         refused run leaves no directory behind."""
         try:
@@ -204,6 +355,7 @@ class RunLoop:
             probe.unlink()
         except OSError as e:
             raise PermissionError(f"cannot write to run directory {self.run_dir}: {e.strerror}") from None
+        self.lock()
         sweep_temp_files(self.run_dir, self.ckpt_dir)
         if config_toml is not None:
             atomic.write_bytes(self.run_dir / "config.toml", config_toml.encode() + b"\n")
@@ -216,6 +368,9 @@ class RunLoop:
         if self.log is not None:
             self.log.close()
             self.log = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     # ------------------------------------------------------------------------------ loop
     @property

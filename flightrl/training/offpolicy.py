@@ -11,8 +11,9 @@ The run directory `logs/<run>/` holds:
     policy.pt         the best policy by evaluation (actor + observation spec), for `flightrl eval`
     policy_last.pt    the latest policy
     eval/             evaluation flight logs and recordings
+    lock              while a run is on: its pid (see `flightrl.training.loop.RunLock`)
 
-The loop itself (signals, the run directory, metrics.jsonl, the progress bar, the
+The loop itself (signals, the run directory and its lock, metrics.jsonl, the progress bar, the
 eval and checkpoint cadence) is `flightrl.training.loop.RunLoop`; `Trainer` is its task.
 
 Collection (`flightrl.training.collector`) runs in one worker process by default: it explores with a
@@ -37,6 +38,13 @@ import torch
 from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
+from flightrl.training.checkpoint import (
+    bad,
+    check_agent_state,
+    check_count,
+    check_file_name,
+    check_score,
+)
 from flightrl.training.collector import Collector
 from flightrl.training.config import load_toml, merge, to_toml
 from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.training.offpolicy's before the loop had its module)
@@ -45,6 +53,7 @@ from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.traini
     Hooks,
     MetricsLog,
     RunLoop,
+    check_run_name,
 )
 
 
@@ -91,11 +100,11 @@ class TrainSettings:
             (0.0 < self.curriculum_start <= 1.0, "curriculum_start must be in (0, 1]"),
             (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
             (self.curriculum_pos_weight >= 0, "curriculum_pos_weight must be >= 0"),
-            (bool(self.run) and "/" not in self.run, "run must be a non-empty name without '/'"),
         ]
         for ok, msg in checks:
             if not ok:
                 raise ValueError(f"train.{msg}")
+        check_run_name(self.run, "train.run")
 
 
 @dataclass
@@ -155,10 +164,12 @@ def policy_env_settings(env: EnvConfig) -> dict:
 # ------------------------------------------------------------------------------ checkpoints
 CHECKPOINT_FORMAT = "flightrl-checkpoint-v1"
 _CHECKPOINT_KEYS = ("step", "best", "episodes", "agent", "buffer_file", "buffer_capacity", "obs_layout")
+BUFFER_FILE = r"buffer-[0-9]+\.npz"  # the replay buffer files in checkpoints/
 
 
 def load_checkpoint(path: Path) -> dict:
-    """A checkpoint dict, or a ValueError naming the file if it is corrupt or not ours."""
+    """A checkpoint dict, or a ValueError naming the file if it is corrupt, not ours, or holds
+    a counter below 0, a buffer file outside its folder or a capacity that is not a size."""
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
@@ -170,6 +181,14 @@ def load_checkpoint(path: Path) -> dict:
     missing = sorted(set(_CHECKPOINT_KEYS) - set(ckpt))
     if missing:
         raise ValueError(f"{path}: corrupt checkpoint (missing {', '.join(missing)})")
+    check_count(ckpt["step"], "step", path)
+    check_count(ckpt["episodes"], "episodes", path)
+    check_score(ckpt["best"], "best", path)
+    check_file_name(ckpt["buffer_file"], "buffer_file", BUFFER_FILE, path)
+    if check_count(ckpt["buffer_capacity"], "buffer_capacity", path) < 1:
+        raise bad(path, "buffer_capacity = 0")
+    if not isinstance(ckpt["obs_layout"], list):
+        raise bad(path, f"obs_layout is {type(ckpt['obs_layout']).__name__}, not a list")
     return ckpt
 
 
@@ -218,6 +237,8 @@ class Trainer:
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
                      hooks=self.hooks) as loop:
             self.loop = loop
+            if self.resume:  # before the checkpoint is read: a live run's files are not ours
+                loop.lock()
             step = self._set_up(loop)
             self.collector = Collector([make_env_fn(self.cfg.env) for _ in range(t.envs)], self.agent,
                                        self.buffer, t.env_workers)
@@ -249,6 +270,8 @@ class Trainer:
         agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed)
         ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
         capacity = ckpt["buffer_capacity"] if ckpt else min(t.buffer_size, max(t.steps, t.envs))
+        if capacity < t.envs:
+            raise bad(self.ckpt_dir / "last.pt", f"buffer_capacity {capacity} is below train.envs ({t.envs})")
         if cfg.agent.batch_size > capacity:
             raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) must be <= the replay buffer "
                              f"capacity ({capacity}, train.buffer_size or train.steps)")
@@ -264,6 +287,7 @@ class Trainer:
         self.agent, self.buffer = agent, buffer
         # After every check above: a refused config leaves no run directory.
         loop.open(None if self.resume else to_toml(cfg), step)
+        self._sweep_orphan_buffers(ckpt["buffer_file"] if ckpt else "")
         if self.rerun != "off":
             from flightrl.viz.rerun import RerunSink
 
@@ -422,16 +446,27 @@ class Trainer:
             "obs_layout": self.obs_layout, "config_toml": to_toml(self.cfg),
         }
         atomic.torch_save(ckpt, self.ckpt_dir / "last.pt")
+        self._sweep_orphan_buffers(buf_name or "")
+
+    def _sweep_orphan_buffers(self, keep: str) -> None:
+        """Remove the buffer files last.pt does not name (an older one, or one written just
+        before a full disk or a kill stopped last.pt from naming it)."""
         for old in self.ckpt_dir.glob("buffer-*.npz"):
-            if old.name != buf_name:
+            if old.name != keep:
                 old.unlink(missing_ok=True)
 
     def _restore(self, ckpt: dict, agent: DDPG, buffer) -> tuple[int, float, int]:
+        """Load the checkpoint into the fresh `agent` and `buffer`, after checking all of it."""
         path = self.ckpt_dir / "last.pt"
         if ckpt["obs_layout"] != self.obs_layout:
             raise ValueError(f"{path}: trained for observation layout {ckpt['obs_layout']}, "
                              f"env has {self.obs_layout}")
-        agent.load_state_dict(ckpt["agent"])
+        check_agent_state(ckpt["agent"], agent, path)
+        try:
+            agent.load_state_dict(ckpt["agent"])
+        except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as e:
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise bad(path, msg) from None
         restored = "agent"
         if ckpt["buffer_file"]:
             buffer.load(self.ckpt_dir / ckpt["buffer_file"])
@@ -472,7 +507,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
         cfg = resolve_config(str(cfg_path), overrides)
     else:
         cfg = resolve_config(config, overrides)
-        if run:
+        if run is not None:
             cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, run=run))
         run_dir = Path(cfg.train.logdir) / cfg.train.run
         if (run_dir / "checkpoints" / "last.pt").exists():
