@@ -365,3 +365,73 @@ def test_orphan_replay_buffers_are_removed_when_a_run_resumes(finished_run, tmp_
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
+
+
+# -------------------------------------------------------------- sizes bounded before allocating
+def _deep_array(levels: int) -> str:
+    return "[train]\nx = " + "[" * levels + "]" * levels + "\n"
+
+
+BIG_CONFIGS = [  # (body, words of the error): each was accepted and then crashed or hung
+    ("[agent]\ncritic_lr = inf\n", "critic_lr must be a finite number"),
+    ("[agent]\nactor_lr = inf\n", "actor_lr must be a finite number"),
+    ("[agent]\ngradient_steps = 1e9\n", "gradient_steps must be > 0 and <= 1000"),
+    ("[agent]\nn_step = 1000000000\n", "n_step must be in 1..1000"),
+    ("[agent]\nhidden = [1000000000, 1000000000]\n", "at most 4096 units"),
+    ("[agent]\nn_critics = 100000\n", "n_critics must be in 1..64"),
+    ("[agent]\nhidden = [4096, 4096, 4096, 4096]\n", "more than 50,000,000"),
+    ("[agent]\nbatch_size = 1000000000000\n", "agent.batch_size x agent.gradient_steps x train.envs"),
+    ("[agent]\nbatch_size = 100000\ngradient_steps = 100.0\n", "replay samples per iteration"),
+    ("[train]\nenvs = 100000\n", "envs must be in 1..256"),
+    ("[train]\ntorch_threads = 100000\n", "torch_threads must be in 1..256"),
+    ("[train]\neval_episodes = 1000000000000\n", "eval_episodes must be in 1..10,000"),
+    ("[train]\nbuffer_size = 100000000000\nsteps = 100000000000\n", "buffer_size must be <= 1,000,000,000"),
+    (_deep_array(100_000), "nested more than 32 levels deep"),
+    (_deep_array(40), "nested more than 32 levels deep"),
+]
+
+
+@pytest.fixture
+def no_training(monkeypatch):
+    """A config that gets as far as the metrics log was accepted: fail instead of training."""
+    from flightrl.training.loop import MetricsLog
+
+    def refuse(self, path):
+        raise AssertionError("the config was accepted")
+
+    monkeypatch.setattr(MetricsLog, "__init__", refuse)
+
+
+@pytest.mark.parametrize("body,words", BIG_CONFIGS, ids=[f"{i}" for i in range(len(BIG_CONFIGS))])
+def test_sizes_past_their_limits_are_one_line_errors(tmp_path, capsys, no_training, body, words):
+    path = tmp_path / "big.toml"
+    logdir = f'logdir = "{tmp_path / "logs"}"\n'
+    if body.startswith("[train]"):
+        path.write_text(body.replace("[train]\n", "[train]\n" + logdir, 1))
+    else:
+        path.write_text(f"{body}\n[train]\n{logdir}")
+    assert main(["train", "--config", str(path), "--run", "big", "--no-progress"]) == 2
+    assert words in _one_error_line(capsys)
+    assert not (tmp_path / "logs").exists()
+
+
+def test_a_replay_buffer_that_fits_only_without_its_shared_copy_is_refused(tmp_path):
+    """Collection in a worker moves the buffer to shared memory, holding its largest array
+    twice for a moment. A buffer that fits, but not with that copy, is refused before it is
+    allocated (checked in a child with a 4 GiB address-space limit: a missing check fails
+    there with MemoryError instead of costing the machine its memory)."""
+    code = f"""
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+from flightrl.cli import main
+from flightrl.training.resources import available_memory
+n = int(available_memory() / 450)  # 370 B a transition: fits; + 172 B of shared obs copy: not
+cfg = {str(tmp_path / 'mem.toml')!r}
+open(cfg, "w").write(f'[train]\\nbuffer_size = {{n}}\\nsteps = {{n}}\\nlogdir = "{tmp_path / 'logs'}"\\n')
+sys.exit(main(["train", "--config", cfg, "--no-progress"]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert "train.buffer_size: a replay buffer of" in line and "while it moves to shared memory" in line, line
+    assert not (tmp_path / "logs").exists()

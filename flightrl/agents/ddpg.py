@@ -112,17 +112,43 @@ class DDPGConfig:
         self.validate()
 
     def validate(self) -> None:
-        """Raise ValueError naming the first bad field."""
+        """Raise ValueError naming the first bad field. Sizes are bounded (the limits are in
+        the messages) so that a config is refused before anything is allocated."""
+        max_width, max_layers, max_critics = 4096, 16, 64
+        max_params, max_utd, max_n_step = 50_000_000, 1000, 1000
+        critic_hidden = self.critic_hidden or self.hidden
+
+        def params(sizes: tuple[int, ...]) -> int:  # the weights between hidden layers
+            return sum(a * b for a, b in zip(sizes, sizes[1:], strict=False))
+
         checks = [
             (
                 len(self.hidden) >= 1 and all(h > 0 for h in self.hidden),
                 "hidden must be >= 1 positive sizes",
             ),
             (all(h > 0 for h in self.critic_hidden), "critic_hidden sizes must be positive"),
+            (
+                max(self.hidden + self.critic_hidden, default=0) <= max_width
+                and max(len(self.hidden), len(self.critic_hidden)) <= max_layers,
+                f"hidden and critic_hidden: at most {max_layers} layers of at most {max_width} units",
+            ),
+            (1 <= self.n_critics <= max_critics, f"n_critics must be in 1..{max_critics}"),
+            (
+                params(self.hidden) + self.n_critics * params(critic_hidden) <= max_params,
+                f"hidden x n_critics: the actor and critics would have "
+                f"{params(self.hidden) + self.n_critics * params(critic_hidden):,} weights between "
+                f"hidden layers, more than {max_params:,}",
+            ),
             (self.activation in ACTIVATIONS, f"activation must be one of {sorted(ACTIVATIONS)}"),
-            (self.n_critics >= 1, "n_critics must be >= 1"),
             (self.ensemble_target in ("pair", "all"), "ensemble_target must be 'pair' or 'all'"),
-            (self.actor_lr > 0 and self.critic_lr > 0, "actor_lr and critic_lr must be > 0"),
+            (
+                math.isfinite(self.actor_lr) and self.actor_lr > 0,
+                "actor_lr must be a finite number > 0",
+            ),
+            (
+                math.isfinite(self.critic_lr) and self.critic_lr > 0,
+                "critic_lr must be a finite number > 0",
+            ),
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (0.0 <= self.gamma < 1.0, "gamma must be in [0, 1)"),
             (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
@@ -138,7 +164,10 @@ class DDPGConfig:
                 self.target_noise >= 0 and self.target_noise_clip >= 0,
                 "target_noise(_clip) must be >= 0",
             ),
-            (self.gradient_steps > 0, "gradient_steps must be > 0"),
+            (
+                0 < self.gradient_steps <= max_utd,
+                f"gradient_steps must be > 0 and <= {max_utd} (updates per env step)",
+            ),
             (self.learning_starts >= 0, "learning_starts must be >= 0"),
             (
                 min(self.caps_temporal, self.caps_spatial) >= 0 and self.caps_sigma > 0,
@@ -156,7 +185,7 @@ class DDPGConfig:
             ),
             (self.sigma_steps >= 1, "sigma_steps must be >= 1"),
             (self.ou_theta > 0 and self.ou_dt > 0, "ou_theta and ou_dt must be > 0"),
-            (self.n_step >= 1, "n_step must be >= 1"),
+            (1 <= self.n_step <= max_n_step, f"n_step must be in 1..{max_n_step}"),
             (
                 self.per_alpha >= 0 and 0 <= self.per_beta0 <= 1 and self.per_eps > 0,
                 "need per_alpha >= 0, per_beta0 in [0, 1], per_eps > 0",

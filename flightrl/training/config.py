@@ -2,6 +2,7 @@
 
 `from_dict(cls, data, where)` builds a (possibly nested) dataclass from a dict, checking every
 key and type; `to_toml(obj)` writes it back, so a run's `config.toml` is the full resolved config.
+Tables and arrays nest at most `MAX_NESTING` levels in a config file.
 """
 
 from __future__ import annotations
@@ -19,18 +20,47 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 
-def load_toml(path: str | Path) -> dict:
-    path = Path(path)
+MAX_NESTING = 32  # levels of tables and arrays in a config file
+
+
+def _read_toml(path: Path) -> dict:
     try:
         with open(path, "rb") as f:
             text = f.read().removeprefix(b"\xef\xbb\xbf").decode("utf-8")  # a BOM (Notepad) is fine
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except FileNotFoundError:
         raise FileNotFoundError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: a directory, not a config file") from None
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: not UTF-8 text (byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:  # the parser recurses per level: a deep array runs out of stack
+        raise ValueError(f"{path}: not valid TOML: nested more than {MAX_NESTING} levels deep") from None
+    if _depth(data) > MAX_NESTING:
+        raise ValueError(f"{path}: tables and arrays nested more than {MAX_NESTING} levels deep")
+    return data
+
+
+def _depth(value: Any) -> int:
+    """Levels of dicts and lists in `value` (iterative: no recursion limit to hit)."""
+    deepest, todo = 0, [(value, 0)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, dict):
+            todo.extend((x, d + 1) for x in v.values())
+        elif isinstance(v, list):
+            todo.extend((x, d + 1) for x in v)
+        else:
+            continue
+        deepest = max(deepest, d + 1)
+    return deepest
+
+
+def load_toml(path: str | Path) -> dict:
+    """The TOML file at `path` as a dict; ValueError / FileNotFoundError naming the file."""
+    return _read_toml(Path(path))
 
 
 def _check(value: Any, tp: Any, key: str) -> Any:

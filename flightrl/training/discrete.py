@@ -57,6 +57,8 @@ from flightrl.training.config import from_dict, load_toml, to_toml
 from flightrl.training.loop import Cadence, EvalResult, Hooks, RunLoop, check_run_name
 
 ALGOS = ("q-table", "model-vi", "dqn")
+MAX_EVAL_EPISODES = 10_000
+MAX_TORCH_THREADS = 256
 
 
 @dataclass
@@ -83,6 +85,10 @@ class DiscreteTrainSettings:
             (min(self.eval_every, self.log_every, self.checkpoint_every) > 0,
              "eval_every, log_every and checkpoint_every must be > 0"),
             (self.eval_episodes >= 1 and self.torch_threads >= 1, "need eval_episodes >= 1, torch_threads >= 1"),
+            (self.eval_episodes <= MAX_EVAL_EPISODES,
+             f"eval_episodes must be <= {MAX_EVAL_EPISODES:,}, got {self.eval_episodes:,}"),
+            (self.torch_threads <= MAX_TORCH_THREADS,
+             f"torch_threads must be <= {MAX_TORCH_THREADS}, got {self.torch_threads}"),
         ]
         for ok, msg in checks:
             if not ok:

@@ -55,6 +55,14 @@ from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.traini
     RunLoop,
     check_run_name,
 )
+from flightrl.training.resources import check_replay_memory
+
+# Bounds on the sizes a config may ask for: each is checked before anything is allocated.
+MAX_ENVS = 256  # environments (JSBSim instances) of one run
+MAX_TORCH_THREADS = 256
+MAX_EVAL_EPISODES = 10_000  # episodes per evaluation round
+MAX_BUFFER_SIZE = 1_000_000_000  # transitions (370 GB at the default observation)
+MAX_SAMPLES_PER_STEP = 1 << 22  # replay samples drawn per iteration: batch x updates per iteration
 
 
 @dataclass
@@ -90,13 +98,17 @@ class TrainSettings:
             (self.algo in PRESETS, f"algo must be one of {sorted(PRESETS)}"),
             (self.steps > 0, "steps must be > 0"),
             (self.seed >= 0, "seed must be >= 0"),
-            (self.envs >= 1, "envs must be >= 1"),
-            (self.env_workers >= 0, "env_workers must be >= 0"),
+            (1 <= self.envs <= MAX_ENVS, f"envs must be in 1..{MAX_ENVS}, got {self.envs}"),
+            (0 <= self.env_workers <= MAX_ENVS, f"env_workers must be in 0..{MAX_ENVS}, got {self.env_workers}"),
             (self.buffer_size >= self.envs, "buffer_size must be >= envs"),
+            (self.buffer_size <= MAX_BUFFER_SIZE,
+             f"buffer_size must be <= {MAX_BUFFER_SIZE:,} transitions, got {self.buffer_size:,}"),
             (self.eval_every > 0 and self.checkpoint_every > 0 and self.log_every > 0,
              "eval_every, checkpoint_every and log_every must be > 0"),
-            (self.eval_episodes >= 1, "eval_episodes must be >= 1"),
-            (self.torch_threads >= 1, "torch_threads must be >= 1"),
+            (1 <= self.eval_episodes <= MAX_EVAL_EPISODES,
+             f"eval_episodes must be in 1..{MAX_EVAL_EPISODES:,}, got {self.eval_episodes:,}"),
+            (1 <= self.torch_threads <= MAX_TORCH_THREADS,
+             f"torch_threads must be in 1..{MAX_TORCH_THREADS}, got {self.torch_threads}"),
             (0.0 < self.curriculum_start <= 1.0, "curriculum_start must be in (0, 1]"),
             (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
             (self.curriculum_pos_weight >= 0, "curriculum_pos_weight must be >= 0"),
@@ -150,6 +162,10 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
         preset = {k: v for k, v in PRESETS[cfg.train.algo].items() if k not in explicit}
         cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **preset))
     cfg.env.validate()
+    samples = cfg.agent.batch_size * max(1, math.ceil(cfg.agent.gradient_steps * cfg.train.envs))
+    if samples > MAX_SAMPLES_PER_STEP:
+        raise ValueError(f"agent.batch_size x agent.gradient_steps x train.envs = {samples:,} replay "
+                         f"samples per iteration, more than {MAX_SAMPLES_PER_STEP:,}")
     return cfg
 
 
@@ -275,6 +291,8 @@ class Trainer:
         if cfg.agent.batch_size > capacity:
             raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) must be <= the replay buffer "
                              f"capacity ({capacity}, train.buffer_size or train.steps)")
+        check_replay_memory(capacity, obs_dim, act_dim, cfg.agent.prioritized,
+                            shared=t.env_workers >= 1 and not cfg.agent.prioritized)
         buffer = agent.make_buffer(capacity, n_envs=t.envs)
         if t.prefill and not self.resume:  # --- prefill (flightrl.logs.replay) ---
             from flightrl.logs.replay import prefill_buffer
