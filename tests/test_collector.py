@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +16,8 @@ import torch
 
 from flightrl.agents.ddpg import DDPG, preset
 from flightrl.cli import main
-from flightrl.training.collector import Collector, CollectorError
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
+from flightrl.training.collector import Collector, CollectorError
 from flightrl.training.offpolicy import load_checkpoint
 
 # A ring of 600 transitions filled 3 times over: the worker overwrites rows while the learner
@@ -128,3 +133,32 @@ def test_the_worker_explores_with_the_actor_published_at_start():
         assert not np.allclose(buffer.action[0], np.tanh(0.5))
     finally:
         collector.close()
+
+
+def test_a_killed_trainer_leaves_its_collector_quiet(tmp_path):
+    """SIGKILL to the trainer alone: its collector finds the pipe gone (EOF, or a reset
+    connection mid-request) and exits without a word (it used to print a BrokenPipeError
+    traceback while trying to report the ConnectionResetError to the dead trainer)."""
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(CONFIG.format(workers=1, logdir=tmp_path / "logs").replace("steps = 1800", "steps = 10000000"))
+    for attempt in range(2):
+        metrics = tmp_path / "logs" / f"k{attempt}" / "metrics.jsonl"
+        proc = subprocess.Popen([sys.executable, "-m", "flightrl.cli", "train", "--config", str(cfg),
+                                 "--run", f"k{attempt}", "--no-progress"],
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while not (metrics.exists() and metrics.read_text().count('"train"') >= 2):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.1)
+        os.kill(proc.pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)  # EOF once the collector, too, has exited
+        assert "Traceback" not in err and "Error" not in err, err
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # the collector is gone too (reaped by init)
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            raise AssertionError("the collector outlived its killed trainer")

@@ -435,3 +435,25 @@ sys.exit(main(["train", "--config", cfg, "--no-progress"]))
     line = proc.stderr.strip().splitlines()[-1]
     assert "train.buffer_size: a replay buffer of" in line and "while it moves to shared memory" in line, line
     assert not (tmp_path / "logs").exists()
+
+
+# ------------------------------------------------------------------------------- quiet exits
+def test_a_double_ctrl_c_during_start_up_exits_quietly(tmp_path):
+    """Two SIGINTs 50 ms apart while the collector starts (just after the "run ..." line):
+    the second used to land in an exit handler and print a KeyboardInterrupt traceback."""
+    cfg = _config(tmp_path, steps=200_000)
+    for attempt in range(3):
+        proc = _spawn("--config", str(cfg), "--run", f"cc{attempt}")
+        lines: list[str] = []
+        for line in proc.stderr:
+            lines.append(line)
+            if line.startswith("run "):
+                break
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=120)
+        err = "".join(lines) + rest
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err and "Exception ignored" not in err, err
+

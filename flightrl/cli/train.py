@@ -56,6 +56,16 @@ def register_cli(sub) -> None:
     p.set_defaults(func=_cmd_train)
 
 
+def _ignore_signals() -> None:
+    """The process is on its way out: a further Ctrl-C or SIGTERM must not interrupt that (a
+    KeyboardInterrupt in an exit handler prints a traceback)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(s, signal.SIG_IGN)
+        except ValueError:  # not the main thread
+            pass
+
+
 def _cmd_train(args) -> int:
     env = {k: v for k, v in (("aircraft", args.aircraft), ("manoeuvre", args.manoeuvre),
                              ("wind", args.wind)) if v is not None}
@@ -75,8 +85,13 @@ def _cmd_train(args) -> int:
         raise ValueError(f"--env is for --algo q-table | model-vi | dqn; {args.algo or 'ddpg/td3'} "
                          "trains FlightEnv tasks (use --aircraft and --manoeuvre)")
     overrides = {k: v for k, v in (("env", env), ("train", train_o)) if v}
-    summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
-                    rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress)
+    try:
+        summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
+                        rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress,
+                        after_signal="ignore")
+    except KeyboardInterrupt:  # a Ctrl-C before the run loop started
+        _ignore_signals()
+        raise
     if summary["interrupted"]:
         return 130 if summary["signal"] == signal.SIGINT else 0
     return 0

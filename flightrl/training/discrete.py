@@ -138,12 +138,12 @@ def _score(ev: dict) -> float:
 # ------------------------------------------------------------------------------------ trainer
 class DiscreteTrainer:
     """One run of q-table, model-vi or dqn: collection, learning, evaluation and checkpoints, as
-    the task of a `RunLoop` (`hooks` as the loop's)."""
+    the task of a `RunLoop` (`hooks` and `after_signal` as the loop's)."""
 
     def __init__(self, cfg: DiscreteTrainConfig, run_dir: Path, resume: bool = False, progress: bool = True,
-                 hooks: tuple[Hooks, ...] | list[Hooks] = ()):
+                 hooks: tuple[Hooks, ...] | list[Hooks] = (), after_signal: str = "restore"):
         self.cfg, self.run_dir, self.resume, self.progress = cfg, Path(run_dir), resume, progress
-        self.hooks = list(hooks)
+        self.hooks, self.after_signal = list(hooks), after_signal
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.loop: RunLoop | None = None
 
@@ -156,7 +156,7 @@ class DiscreteTrainer:
         cfg, t = self.cfg, self.cfg.train
         cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every, eval_at_last_step=True)
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
-                     hooks=self.hooks) as loop:
+                     hooks=self.hooks, after_signal=self.after_signal) as loop:
             self.loop = loop
             if self.resume:  # before the checkpoint is read
                 loop.lock()
@@ -373,7 +373,7 @@ def _postfix(row: dict, ev: dict) -> dict:
 
 # ----------------------------------------------------------------------------------- entry
 def train(config: str | None = None, run: str | None = None, resume: str | None = None,
-          overrides: dict | None = None, progress: bool = True) -> dict:
+          overrides: dict | None = None, progress: bool = True, after_signal: str = "restore") -> dict:
     """Train (or resume) a discrete-control run; the `flightrl train` entry for ALGOS."""
     overrides = json.loads(json.dumps(overrides or {}))  # a deep copy
     if resume:
@@ -390,7 +390,8 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
         if any((run_dir / "checkpoints").glob("last.*")):
             raise ValueError(f"run directory {run_dir} already has a checkpoint: "
                              f"use --resume {run_dir} or another --run name")
-    summary = DiscreteTrainer(cfg, run_dir, resume=bool(resume), progress=progress).run()
+    summary = DiscreteTrainer(cfg, run_dir, resume=bool(resume), progress=progress,
+                              after_signal=after_signal).run()
     ev = summary["last_eval"]
     name = "policy.pt" if cfg.train.algo == "dqn" else "policy.npz"
     print(f"{'stopped' if summary['interrupted'] else 'finished'} at step {summary['step']} in "

@@ -309,15 +309,21 @@ class RunLoop:
     """One run's directory, log, signals, progress bar and cadence (see the module doc).
 
     Use as a context manager: leaving it closes the metrics log and releases the lock, whatever
-    happened."""
+    happened. `after_signal="ignore"` leaves SIGINT / SIGTERM ignored once a signal stopped the
+    run (for a process about to exit: a second Ctrl-C then cannot interrupt its shutdown);
+    "restore" puts the previous handlers back."""
 
     def __init__(self, run_dir: Path, cadence: Cadence, *, resume: bool = False,
-                 progress: bool = True, hooks: tuple[Hooks, ...] | list[Hooks] = ()):
+                 progress: bool = True, hooks: tuple[Hooks, ...] | list[Hooks] = (),
+                 after_signal: str = "restore"):
+        if after_signal not in ("restore", "ignore"):
+            raise ValueError(f"after_signal must be 'restore' or 'ignore', got {after_signal!r}")
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.cadence = cadence
         self.resume, self.progress = resume, progress
         self.hooks = list(hooks)
+        self.after_signal = after_signal
         self.log: MetricsLog | None = None
         self.signal: int | None = None  # the signal that stopped the run
         self.stopped_by_hook = False
@@ -464,4 +470,7 @@ class RunLoop:
 
     def _restore_signals(self, old: dict) -> None:
         for s, h in old.items():
-            signal.signal(s, h)
+            if self.signal is not None and self.after_signal == "ignore":
+                signal.signal(s, signal.SIG_IGN)
+            else:
+                signal.signal(s, h)

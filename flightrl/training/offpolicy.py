@@ -229,17 +229,18 @@ def eval_score(ev: dict) -> float:
 class Trainer:
     """One training run: collection, learning, evaluation and checkpoints, as the task of a
     `RunLoop`. `hooks` (`flightrl.training.loop.Hooks`) see every evaluation and can stop the
-    run."""
+    run; `after_signal` is the loop's (see `RunLoop`)."""
 
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool = False,
                  rerun: str = "off", rerun_url: str | None = None, progress: bool = True,
-                 hooks: tuple[Hooks, ...] | list[Hooks] = ()):
+                 hooks: tuple[Hooks, ...] | list[Hooks] = (), after_signal: str = "restore"):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.resume = resume
         self.rerun, self.rerun_url = rerun, rerun_url
         self.progress = progress
         self.hooks = list(hooks)
+        self.after_signal = after_signal
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.sink = None  # a RerunSink for eval episodes when rerun != "off"
         self.loop: RunLoop | None = None
@@ -251,7 +252,7 @@ class Trainer:
         t = self.cfg.train
         cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every)
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
-                     hooks=self.hooks) as loop:
+                     hooks=self.hooks, after_signal=self.after_signal) as loop:
             self.loop = loop
             if self.resume:  # before the checkpoint is read: a live run's files are not ours
                 loop.lock()
@@ -511,12 +512,12 @@ DISCRETE_ALGOS = ("q-table", "model-vi", "dqn")  # the discrete-control trainer'
 
 def train(config: str | None = None, run: str | None = None, resume: str | None = None,
           overrides: dict | None = None, rerun: str = "off", rerun_url: str | None = None,
-          progress: bool = True) -> dict:
+          progress: bool = True, after_signal: str = "restore") -> dict:
     """Train from a config (or resume a run directory). Returns a summary dict."""
     if is_discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn
         from flightrl.training.discrete import train as train_discrete
 
-        return train_discrete(config, run, resume, overrides, progress)
+        return train_discrete(config, run, resume, overrides, progress, after_signal=after_signal)
     if resume:
         run_dir = Path(resume)
         cfg_path = run_dir / "config.toml"
@@ -532,7 +533,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
             raise ValueError(f"run directory {run_dir} already has a checkpoint: "
                              f"use --resume {run_dir} or another --run name")
     trainer = Trainer(cfg, run_dir, resume=bool(resume), rerun=rerun, rerun_url=rerun_url,
-                      progress=progress)
+                      progress=progress, after_signal=after_signal)
     summary = trainer.run()
     ev = summary["last_eval"]
     print(f"{'stopped' if summary['interrupted'] else 'finished'} at step {summary['step']} in "

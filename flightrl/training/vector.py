@@ -52,32 +52,53 @@ def _select(infos: dict, keys: tuple[str, ...] | None) -> dict:
     return {k: v for k, v in infos.items() if k.lstrip("_") in keys}
 
 
+class _TrainerGone(Exception):
+    """The trainer's end of the pipe is closed (it exited or was killed)."""
+
+
+def _send(conn, message) -> None:
+    try:
+        conn.send(message)
+    except (OSError, EOFError):  # BrokenPipeError, ConnectionResetError: nobody to answer
+        raise _TrainerGone from None
+
+
 def serve(conn, build: Callable[[], Any], handle: Callable[[Any, str, Any], Any],
           parent_ends: list) -> None:
     """A worker process's loop: ``state = build()`` (its ``close()`` is called at the end), then
     answer each (command, data) request with ("ok", handle(state, command, data)), or ("error",
-    traceback), until "close" or the trainer's end of the pipe closes."""
+    traceback), until "close" or the trainer's end of the pipe closes. A trainer that is gone
+    (killed, even mid-request) ends the loop quietly: there is no one left to tell."""
     for end in parent_ends:  # inherited by fork: while open here, a dead trainer gives no EOF
         end.close()
     state = None
     try:
-        state = build()
-        conn.send(("ok", None))
+        try:
+            state = build()
+        except Exception:  # noqa: BLE001 - e.g. the envs failed to build: the trainer raises it
+            _send(conn, ("error", traceback.format_exc()))
+            return
+        _send(conn, ("ok", None))
         while True:
-            cmd, data = conn.recv()
+            try:
+                cmd, data = conn.recv()
+            except (OSError, EOFError):  # EOF, or ECONNRESET when it died with a request unread
+                raise _TrainerGone from None
             if cmd == "close":
                 break
             try:
-                conn.send(("ok", handle(state, cmd, data)))
+                out = ("ok", handle(state, cmd, data))
             except Exception:  # noqa: BLE001 - reported to the trainer, which raises it
-                conn.send(("error", traceback.format_exc()))
-    except (EOFError, KeyboardInterrupt, BrokenPipeError):
+                out = ("error", traceback.format_exc())
+            _send(conn, out)
+    except (_TrainerGone, KeyboardInterrupt):
         pass
-    except Exception:  # noqa: BLE001 - e.g. the envs failed to build
-        conn.send(("error", traceback.format_exc()))
     finally:
-        if state is not None:
-            state.close()
+        try:
+            if state is not None:
+                state.close()
+        except Exception:  # noqa: BLE001 - closing after the trainer is gone: nothing to report to
+            pass
         conn.close()
 
 
