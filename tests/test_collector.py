@@ -61,8 +61,11 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def test_collecting_in_a_worker_gives_the_same_run_bit_for_bit(tmp_path):
-    here, worker = _train(tmp_path, 0), _train(tmp_path, 1)
+@pytest.mark.parametrize("workers", [1, 2])
+def test_collecting_in_a_worker_gives_the_same_run_bit_for_bit(tmp_path, workers):
+    """env_workers = 1: the collector process steps the envs; 2: it starts two env workers
+    of its own (was: "daemonic processes are not allowed to have children")."""
+    here, worker = _train(tmp_path, 0), _train(tmp_path, workers)
     a, b = (load_checkpoint(r / "checkpoints" / "last.pt") for r in (here, worker))
     assert a["step"] == b["step"] == 1800 and a["episodes"] == b["episodes"] > 0
     for key in a["agent"]:  # networks, optimisers, the exploration generator and OU state

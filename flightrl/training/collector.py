@@ -86,13 +86,17 @@ class _Steps:
         return out
 
 
-def _serve(conn, make_envs: Callable[[], WorkerVectorEnv], agent: DDPG, buffer: ReplayBuffer,
+def _serve(conn, make_envs: Callable[[list], WorkerVectorEnv], agent: DDPG, buffer: ReplayBuffer,
            actor: torch.nn.Module, parent_ends: list) -> None:
     """The collector process: explore, step and write the buffer on each "collect" request."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C and SIGTERM are the trainer's to handle
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
     agent.actor = actor  # this process's copy of the agent explores with the published actor
+    # With env_workers >= 2 this process starts the env workers itself. multiprocessing forbids
+    # children of a daemonic process (they could outlive it); ours cannot: they hold no end of
+    # this process's pipe to the trainer (`inherited`) and exit on EOF when this process ends.
+    mp.current_process().daemon = False
 
     def handle(steps: _Steps, cmd: str, data):
         if cmd == "collect":
@@ -106,7 +110,7 @@ def _serve(conn, make_envs: Callable[[], WorkerVectorEnv], agent: DDPG, buffer: 
             return steps.drain_reward_terms()
         return agent.explore_rng.bit_generator.state, agent.noise.state_dict()  # "explore_state"
 
-    serve(conn, lambda: _Steps(make_envs(), agent, buffer), handle, parent_ends)
+    serve(conn, lambda: _Steps(make_envs([conn]), agent, buffer), handle, parent_ends)
 
 
 class CollectorError(RuntimeError):
@@ -139,8 +143,8 @@ class Collector:
         self._publish = (list(shared.parameters()), list(agent.actor.parameters()))
         inner = 0 if env_workers == 1 else env_workers
 
-        def make_envs() -> WorkerVectorEnv:
-            return WorkerVectorEnv(env_fns, inner, INFO_KEYS)
+        def make_envs(inherited: list) -> WorkerVectorEnv:
+            return WorkerVectorEnv(env_fns, inner, INFO_KEYS, inherited)
 
         self._worker = Worker(mp.get_context("fork"), _serve, (make_envs, agent, buffer, shared))
         self._request(None)  # the envs were built

@@ -106,12 +106,14 @@ class Worker:
     """The trainer's end of one :func:`serve` process: start it, receive its answers, stop it.
 
     ``target(child_conn, *args, parent_ends)`` runs in the child; ``parent_ends`` are this and
-    ``siblings``' pipe ends, which the child closes (so a dead trainer gives it EOF).
+    ``siblings``' pipe ends, and ``inherited`` (other connections of this process, e.g. a
+    collector's own pipe to its trainer), which the child closes (so a dead parent gives EOF).
     """
 
-    def __init__(self, ctx, target: Callable, args: tuple, siblings: list[Worker] = ()) -> None:
+    def __init__(self, ctx, target: Callable, args: tuple, siblings: list[Worker] = (),
+                 inherited: list = ()) -> None:
         self.conn, child = ctx.Pipe()
-        ends = [w.conn for w in siblings] + [self.conn]
+        ends = [w.conn for w in siblings] + [self.conn] + list(inherited)
         self.proc = ctx.Process(target=target, args=(child, *args, ends), daemon=True)
         self.proc.start()
         child.close()
@@ -176,11 +178,12 @@ class WorkerVectorEnv:
 
     ``info_keys``: the only step infos the workers send back (with their "_key" masks), e.g.
     ``("final_obs", "reward_terms")``; unpickling all of them cost the trainer ~3 % of its loop.
-    None = all.
+    None = all. ``inherited``: connections of this process the workers must not keep open
+    (see `Worker`).
     """
 
     def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int = 1,
-                 info_keys: tuple[str, ...] | None = None) -> None:
+                 info_keys: tuple[str, ...] | None = None, inherited: list = ()) -> None:
         if workers < 0:
             raise ValueError(f"workers must be >= 0, got {workers}")
         self.num_envs = len(env_fns)
@@ -196,7 +199,7 @@ class WorkerVectorEnv:
             ctx = mp.get_context("fork" if os.name != "nt" else "spawn")
             for chunk in chunks:
                 self._workers.append(Worker(ctx, _serve, ([env_fns[i] for i in chunk], info_keys),
-                                            self._workers))
+                                            self._workers, inherited))
             self._receive()  # each worker built its envs
         self._pending = None
 
