@@ -457,3 +457,29 @@ def test_a_double_ctrl_c_during_start_up_exits_quietly(tmp_path):
         assert proc.returncode == 130, err
         assert "Traceback" not in err and "Exception ignored" not in err, err
 
+
+
+# ---------------------------------------------------------------------- Rerun server options
+def test_rerun_serve_gets_the_port_bind_and_web_options(tmp_path, monkeypatch):
+    """`train --rerun serve --port P --bind ADDR --web` hands them to the Rerun sink (the
+    training-time recordings used to be served on the defaults whatever the flags said)."""
+    import flightrl.viz.rerun as rerun
+
+    seen = {}
+
+    class Sink:
+        def __init__(self, mode, **options):
+            seen.update(options, mode=mode)
+
+        def log_episode(self, log, name):
+            seen.setdefault("episodes", []).append(name)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(rerun, "RerunSink", Sink)
+    cfg = _config(tmp_path, steps=300)
+    assert main(["train", "--config", str(cfg), "--run", "rs", "--rerun", "serve", "--port", "0",
+                 "--bind", "0.0.0.0", "--web", "--no-progress"]) == 0
+    assert (seen["mode"], seen["grpc_port"], seen["bind"], seen["web"]) == ("serve", 0, "0.0.0.0", True)
+    assert seen["episodes"] == ["eval-step00000300"]

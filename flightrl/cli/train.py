@@ -85,10 +85,12 @@ def _cmd_train(args) -> int:
         raise ValueError(f"--env is for --algo q-table | model-vi | dqn; {args.algo or 'ddpg/td3'} "
                          "trains FlightEnv tasks (use --aircraft and --manoeuvre)")
     overrides = {k: v for k, v in (("env", env), ("train", train_o)) if v}
+    rerun_options = {k: getattr(args, a) for k, a in (("grpc_port", "port"), ("bind", "bind"),
+                                                      ("web", "web")) if getattr(args, a, None) is not None}
     try:
         summary = train(config=args.config, run=args.run, resume=args.resume, overrides=overrides,
                         rerun=args.rerun, rerun_url=args.rerun_url, progress=not args.no_progress,
-                        after_signal="ignore")
+                        after_signal="ignore", rerun_options=rerun_options)
     except KeyboardInterrupt:  # a Ctrl-C before the run loop started
         _ignore_signals()
         raise

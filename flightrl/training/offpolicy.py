@@ -233,11 +233,13 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool = False,
                  rerun: str = "off", rerun_url: str | None = None, progress: bool = True,
-                 hooks: tuple[Hooks, ...] | list[Hooks] = (), after_signal: str = "restore"):
+                 hooks: tuple[Hooks, ...] | list[Hooks] = (), after_signal: str = "restore",
+                 rerun_options: dict | None = None):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.resume = resume
         self.rerun, self.rerun_url = rerun, rerun_url
+        self.rerun_options = dict(rerun_options or {})  # grpc_port, bind, web for RerunSink
         self.progress = progress
         self.hooks = list(hooks)
         self.after_signal = after_signal
@@ -310,7 +312,8 @@ class Trainer:
         if self.rerun != "off":
             from flightrl.viz.rerun import RerunSink
 
-            self.sink = RerunSink(self.rerun, directory=self.run_dir / "rerun", url=self.rerun_url)
+            self.sink = RerunSink(self.rerun, directory=self.run_dir / "rerun", url=self.rerun_url,
+                                  **self.rerun_options)
         print(buffer.describe(), file=sys.stderr)
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
               f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
@@ -512,7 +515,8 @@ DISCRETE_ALGOS = ("q-table", "model-vi", "dqn")  # the discrete-control trainer'
 
 def train(config: str | None = None, run: str | None = None, resume: str | None = None,
           overrides: dict | None = None, rerun: str = "off", rerun_url: str | None = None,
-          progress: bool = True, after_signal: str = "restore") -> dict:
+          progress: bool = True, after_signal: str = "restore",
+          rerun_options: dict | None = None) -> dict:
     """Train from a config (or resume a run directory). Returns a summary dict."""
     if is_discrete_algo(config, resume, overrides):  # q-table | model-vi | dqn
         from flightrl.training.discrete import train as train_discrete
@@ -533,7 +537,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
             raise ValueError(f"run directory {run_dir} already has a checkpoint: "
                              f"use --resume {run_dir} or another --run name")
     trainer = Trainer(cfg, run_dir, resume=bool(resume), rerun=rerun, rerun_url=rerun_url,
-                      progress=progress, after_signal=after_signal)
+                      progress=progress, after_signal=after_signal, rerun_options=rerun_options)
     summary = trainer.run()
     ev = summary["last_eval"]
     print(f"{'stopped' if summary['interrupted'] else 'finished'} at step {summary['step']} in "
