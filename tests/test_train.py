@@ -483,3 +483,41 @@ def test_rerun_serve_gets_the_port_bind_and_web_options(tmp_path, monkeypatch):
                  "--bind", "0.0.0.0", "--web", "--no-progress"]) == 0
     assert (seen["mode"], seen["grpc_port"], seen["bind"], seen["web"]) == ("serve", 0, "0.0.0.0", True)
     assert seen["episodes"] == ["eval-step00000300"]
+
+# ------------------------------------------------------------------------- config `extends`
+def test_a_config_extends_a_base_as_if_it_were_the_full_copy(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "base.toml").write_text('[train]\nrun = "base"\nsteps = 5000\n[env]\naircraft = "rc-heli"\n'
+                                        '[env.reward]\natt = 2.0\nrate = 0.02\n[agent]\nhidden = [32, 32]\n')
+    (tmp_path / "sub" / "child.toml").write_text('extends = "../base.toml"\n[train]\nrun = "child"\n'
+                                                 '[env.reward]\natt = 4.0\n[agent]\nhidden = [16]\n')
+    (tmp_path / "full.toml").write_text('[train]\nrun = "child"\nsteps = 5000\n[env]\naircraft = "rc-heli"\n'
+                                        '[env.reward]\natt = 4.0\nrate = 0.02\n[agent]\nhidden = [16]\n')
+    assert resolve_config(str(tmp_path / "sub" / "child.toml")) == resolve_config(str(tmp_path / "full.toml"))
+
+
+@pytest.mark.parametrize("files,words", [
+    ({"a.toml": 'extends = "b.toml"\n', "b.toml": 'extends = "a.toml"\n'}, "makes a cycle"),
+    ({"a.toml": 'extends = "a.toml"\n'}, "makes a cycle"),
+    ({f"c{i}.toml": f'extends = "c{i + 1}.toml"\n' for i in range(12)} | {"c12.toml": ""},
+     "extends chain longer than 8 files"),
+    ({"a.toml": 'extends = "missing.toml"\n'}, "extends 'missing.toml': config file not found"),
+    ({"a.toml": "extends = 3\n"}, "extends must be the path of a config file"),
+])
+def test_bad_extends_chains_are_one_line_errors(tmp_path, capsys, files, words):
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    first = next(iter(files))
+    assert main(["train", "--config", str(tmp_path / first), "--no-progress"]) == 2
+    assert words in _one_error_line(capsys)
+
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("experiments/*.toml")), ids=lambda p: p.stem)
+def test_every_experiment_config_resolves(path):
+    cfg = resolve_config(str(path))
+    assert cfg.train.run  # each names its own run (none inherits its base's run directory)
+    if "extends" in path.read_text():
+        assert cfg.train.run == path.stem

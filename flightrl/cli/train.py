@@ -4,7 +4,9 @@
                    [--steps N] [--seed S] [--envs N] [--run NAME] [--resume RUN_DIR]
                    [--rerun off|save|serve|connect]
 
-With no flags it trains the embedded default: a quadrotor hover policy. The run directory `logs/<run>/` (`--run NAME`: one folder name of letters, digits, '-', '_'
+With no flags it trains the embedded default: a quadrotor hover policy. A config file may start
+from another one with `extends = "base.toml"` (relative to the file) and override a few keys.
+The run directory `logs/<run>/` (`--run NAME`: one folder name of letters, digits, '-', '_'
 and '.') holds:
 
     config.toml       the full resolved config

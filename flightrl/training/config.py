@@ -1,8 +1,17 @@
 """Dataclass configs from TOML: unknown keys and wrong types are errors that name the key.
 
+`load_toml(path)` reads a config file. A file may start from another one:
+
+    extends = "quad-track.toml"   # a path relative to this file
+    [agent]
+    actor_lr = 1e-4               # what differs from the base
+
+loads the base first and lays this file's keys over it, table by table (a value, arrays
+included, replaces the base's; a table merges key by key). Bases may extend bases, at most
+`MAX_EXTENDS` files deep, never in a cycle. Tables and arrays nest at most `MAX_NESTING` levels.
+
 `from_dict(cls, data, where)` builds a (possibly nested) dataclass from a dict, checking every
 key and type; `to_toml(obj)` writes it back, so a run's `config.toml` is the full resolved config.
-Tables and arrays nest at most `MAX_NESTING` levels in a config file.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 
+MAX_EXTENDS = 8  # files in one `extends` chain, the config itself included
 MAX_NESTING = 32  # levels of tables and arrays in a config file
 
 
@@ -58,9 +68,42 @@ def _depth(value: Any) -> int:
     return deepest
 
 
+def _overlay(base: dict, over: dict) -> dict:
+    """`base` with `over` laid on it: tables merge key by key, every other value replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _overlay(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def load_toml(path: str | Path) -> dict:
-    """The TOML file at `path` as a dict; ValueError / FileNotFoundError naming the file."""
-    return _read_toml(Path(path))
+    """The TOML file at `path` as a dict, with its `extends` chain resolved (see the module
+    doc). ValueError / FileNotFoundError naming the file."""
+    path = Path(path)
+    chain = [path]
+    data = _read_toml(path)
+    layers = [data]
+    while "extends" in data:
+        base = data.pop("extends")
+        here = chain[-1]
+        if not isinstance(base, str) or not base:
+            raise ValueError(f"{here}: extends must be the path of a config file, got {base!r}")
+        base_path = here.parent / base
+        if any(base_path.resolve() == p.resolve() for p in chain):
+            cycle = " -> ".join(str(p) for p in [*chain, base_path])
+            raise ValueError(f"{here}: extends {base!r} makes a cycle: {cycle}")
+        if len(chain) >= MAX_EXTENDS:
+            raise ValueError(f"{path}: extends chain longer than {MAX_EXTENDS} files")
+        try:
+            data = _read_toml(base_path)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{here}: extends {base!r}: config file not found: {base_path}") from None
+        chain.append(base_path)
+        layers.append(data)
+    out: dict = {}
+    for layer in reversed(layers):
+        out = _overlay(out, layer)
+    return out
 
 
 def _check(value: Any, tp: Any, key: str) -> Any:
