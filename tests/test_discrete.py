@@ -1,4 +1,4 @@
-"""Discrete-control Q-learning (issue 9): the two envs, tabular Q-learning, model-vi, DQN, the CLI."""
+"""Discrete-control Q-learning: the two envs, tabular Q-learning, model-vi, DQN, the CLI."""
 
 import itertools
 import json
