@@ -41,6 +41,9 @@ def register_cli(sub) -> None:
     p.add_argument("--aircraft", help="aircraft name (env.aircraft)")
     p.add_argument("--manoeuvre", metavar="SPEC", help="manoeuvre spec or CSV (env.manoeuvre)")
     p.add_argument("--wind", metavar="SPEC", help="wind spec (env.wind)")
+    p.add_argument("--origin-agl", type=float, metavar="M",
+                   help="start height above the (flat) ground, m (env.origin_agl; default: the "
+                        "aircraft's); raise it for a reference that descends below its start")
     p.add_argument("--algo", choices=sorted(PRESETS) + list(DISCRETE_ALGOS),
                    help="ddpg or td3 preset, or a discrete-control algo: q-table, model-vi, dqn "
                         "(train.algo; see flightrl/training/discrete.py)")
@@ -70,13 +73,14 @@ def _ignore_signals() -> None:
 
 def _cmd_train(args) -> int:
     env = {k: v for k, v in (("aircraft", args.aircraft), ("manoeuvre", args.manoeuvre),
-                             ("wind", args.wind)) if v is not None}
+                             ("wind", args.wind), ("origin_agl", args.origin_agl)) if v is not None}
     train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                  ("envs", args.envs)) if v is not None}
     if args.prefill:  # --prefill (flightrl.logs.replay)
         train_o["prefill"] = args.prefill
     if is_discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
         for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),
+                            ("--origin-agl", args.origin_agl),
                             ("--rerun", None if args.rerun == "off" else args.rerun)):
             if value is not None:
                 raise ValueError(f"{flag} is not used by the discrete-control algos (q-table, model-vi, dqn)")
