@@ -248,6 +248,7 @@ class Trainer:
         self.loop: RunLoop | None = None
         self.collector: Collector | None = None
         self._collecting = False
+        self._recorded_step = -1  # the step whose eval episode went to Rerun last
 
     # ------------------------------------------------------------------------------ set-up
     def run(self) -> dict:
@@ -414,7 +415,8 @@ class Trainer:
         rec = evaluate(lambda env: policy, t.eval_manoeuvre or e.manoeuvre, episodes=t.eval_episodes,
                        seed=10_000, aircraft=e.aircraft, wind=e.wind,
                        env_overrides=policy_env_settings(e), init=dataclasses.asdict(e.init))
-        if self.sink is not None and actor is self.agent.actor:
+        if self.sink is not None and actor is self.agent.actor and step != self._recorded_step:
+            self._recorded_step = step  # the final round repeats the last step's: recorded once
             self._record_eval_episode(step)
         agg = rec["aggregate"]
         m = agg["metrics"]
