@@ -252,7 +252,7 @@ def test_time_to_bar_adds_up_resumed_sessions(tmp_path):
     ev = dict(kind="eval", crash_rate=0.0, actor="online")
     rows = [
         {**ev, "step": 100, "time": 1000.0, "wall_s": 10.0, "success_rate": 0.0, "pos_rmse_m": 0.5},
-        {"kind": "train", "step": 150, "time": 1015.0},  # session 1: 990 .. 1015 = 25 s
+        {"kind": "train", "step": 150, "time": 1015.0},  # the first part: 990 .. 1015 = 25 s
         {"kind": "resume", "step": 100, "time": 2000.0},
         {**ev, "step": 200, "time": 2010.0, "wall_s": 8.0, "success_rate": 1.0, "pos_rmse_m": 0.05},
         {**ev, "step": 200, "time": 2011.0, "wall_s": 9.0, "success_rate": 1.0, "pos_rmse_m": 0.04,
