@@ -164,6 +164,8 @@ def test_chunks_then_episode_send_each_step_once(tmp_path):
         path = sink.log_episode(log, "live")
     summary = read_rrd_summary(path)
     assert summary["/world/vehicle"] == 230 and summary["/plots/action"] == 230
+    assert summary["/world/path/flown/head"] == 230  # the trail, sent chunk by chunk
+    assert [r["step"] for r in read_rrd_rows(path, "/world/path/flown/done")] == [50, 100, 150, 200]
     np.testing.assert_allclose(read_rrd_column(path, "/world/vehicle", "Transform3D:translation"),
                                full.pos, **F32)
 
@@ -439,6 +441,8 @@ def test_events_hold_the_manoeuvre_phases_and_what_log_event_adds(tmp_path):
         assert text in texts
     (note,) = [r for r in rows if r["TextLog:text"].startswith("eval return")]
     assert note["step"] == 119 and note["sim_time"] == pytest.approx(log.t[119])
+    # The run's log is an application of its own: its text-log layout leaves the episodes' be.
+    assert read_rrd_info(tmp_path / "events.rrd")["application_ids"] == ["flightrl-events"]
     (run,) = read_rrd_rows(tmp_path / "events.rrd", "/events")
     assert run["train_step"] == 1000 and run["TextLog:level"] == "WARN"
     assert run["TextLog:text"] == "eval at step 1000: return 12.5"

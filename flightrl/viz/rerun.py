@@ -38,7 +38,8 @@ Colours have one meaning each, in the scene and the plots alike (`LEGEND`): blue
 purple wind, red a crash, green an end without one, grey/white the vehicle body/front.
 
 Timelines: ``step`` (sequence) and ``sim_time`` (duration, s). The wall-clock ``log_time``
-timeline is off so files are reproducible.
+timeline is off so files are reproducible. The run's event log (`RerunSink.log_event` without
+an episode) is a recording of its own, ``events``, on ``run_time`` (s) and ``train_step``.
 
 Usage::
 
@@ -49,8 +50,9 @@ Usage::
     sink.log_episode(recorder.finish(meta), name)          # whole episode (or the rest)
     sink.close()                                           # files complete, server stopped
 
-Cost (2-core shared box, 1500 steps, all optional arrays): ``log_episode`` blocks the caller
-~12-20 ms in ``save`` mode and ~10-20 ms in ``serve`` / ``connect`` (connecting and finishing
+Cost (2-core shared box at load 6, 1500 steps, all optional arrays): ``log_episode`` blocks
+the caller ~30-40 ms in ``save`` mode (median 38 ms, against 23 ms before the trail, the tilt
+and the larger layout) and about as long in ``serve`` / ``connect`` (connecting and finishing
 run on a worker thread); a live 100-step chunk ~5 ms. A sink is not thread-safe.
 """
 
@@ -159,14 +161,16 @@ class RerunSink:
     - ``serve``: hosts a gRPC server in this process on `grpc_port` (0 picks a free port),
       listening on `bind` (default 127.0.0.1; "0.0.0.0" exposes it, unauthenticated, to every
       host that can reach this one); with `web=True` also a web viewer on `web_port` whose URL
-      is printed (no browser is opened).
+      is printed (no browser is opened). Rerun 0.41's web-viewer file server takes no bind
+      address and listens on every interface; it serves the viewer's HTML/JS/Wasm only, the
+      recordings stay on the gRPC server.
     - ``connect``: streams to an already running viewer at `url`; if it is unreachable, warns
       once and drops episodes until it is back.
 
-    The recordings of one sink share a default blueprint (`blueprint`); in serve / connect mode
-    the first episode also makes it the viewer's active one. Only episode recordings carry a
-    recording id, so a viewer lists no empty recording. `log_event` adds a line to an episode's
-    event log, or to the run's own event log (``events``, a recording of its own).
+    Each recording carries its layout (`blueprint(log)`) as the application's default; in
+    serve / connect mode the sink's first episode also makes its layout the viewer's active one.
+    The server announces no recording of its own, so a viewer lists the episodes only.
+    `log_event` adds a line to an episode's event log, or to the run's own (``events``).
 
     Network failures never raise out of ``log_chunk`` / ``log_episode`` / ``log_event``; an
     invalid FlightLog raises ValueError.
@@ -295,12 +299,13 @@ class RerunSink:
         """Add a line to a text log, e.g. an evaluation result during training.
 
         With `episode` naming an episode still open (one `log_chunk` has been sent and
-        `log_episode` not yet), the line goes to that recording's ``/events`` at sim time `t` s
-        (default: its last step sent). Otherwise it goes to the run's event log: a recording named
-        ``events`` (save mode: ``<directory>/events.rrd``, complete after `close`) on the
-        timelines ``run_time`` (`t` s, default the seconds since the sink was made) and, when
-        `step` is given, ``train_step`` (e.g. the env steps trained so far). `level` is a Rerun
-        text-log level: TRACE, DEBUG, INFO, WARN or ERROR."""
+        `log_episode` not yet), the line goes to that recording's ``/events`` at its last step
+        sent, at sim time `t` s (default: that step's). Otherwise it goes to the run's event log:
+        a recording named ``events`` of the application ``<application_id>-events`` (save mode:
+        ``<directory>/events.rrd``, complete after `close`) on the timelines ``run_time`` (`t` s,
+        default the seconds since the sink was made) and, when `step` is given, ``train_step``
+        (e.g. the env steps trained so far). `level` is a Rerun text-log level: TRACE, DEBUG,
+        INFO, WARN or ERROR."""
         if not self.enabled:
             return
         ep = self._episodes.get(episode) if episode is not None else None
@@ -325,10 +330,13 @@ class RerunSink:
         """The run's event log recording, opened at the first `log_event` without an episode."""
         if self._run_events is None:
             ep = self._run_events = _Episode(rec=None)
+            # An application of its own: viewers keep one layout per application, and this
+            # one's (a text log) must not replace the episodes'.
             self._guard("events", lambda: self._open_stream(
                 ep, "events", rrb.Blueprint(rrb.TextLogView(name="run events", origin="/events"),
                                             rrb.TimePanel(state="collapsed")),
-                rec_id=str(uuid.uuid4())))
+                rec_id=str(uuid.uuid4()), app_id=f"{self.application_id}-events",
+                activate=False))
         return self._run_events
 
     def flush(self) -> None:
@@ -408,13 +416,14 @@ class RerunSink:
             rec.log(path, archetype, static=True)
 
     def _open_stream(self, ep: _Episode, name: str, bp: rrb.Blueprint, *,
-                     rec_id: str | None = None) -> rr.RecordingStream:
-        """A new recording named `name` with blueprint `bp`, to a file or a server."""
+                     rec_id: str | None = None, app_id: str | None = None,
+                     activate: bool = True) -> rr.RecordingStream:
+        """A new recording named `name` with blueprint `bp`, to a file or a server (`activate`:
+        the sink's first such recording makes `bp` the viewer's layout)."""
         _drop_finished_streams()
-        rec = rr.RecordingStream(
-            self.application_id, recording_id=rec_id or recording_id(name, self.application_id),
-            send_properties=False,
-        )
+        app_id = app_id or self.application_id
+        rec = rr.RecordingStream(app_id, recording_id=rec_id or recording_id(name, app_id),
+                                 send_properties=False)
         rec.set_log_time_enabled(False)
         if self.mode == "save":
             ep.path = self._new_path(name)
@@ -423,7 +432,8 @@ class RerunSink:
         else:
             # Connecting can block for seconds if the server is going away; the stream buffers
             # what we log meanwhile and hands it to the gRPC sink once connected.
-            active, self._activated = not self._activated, True
+            active = activate and not self._activated
+            self._activated = self._activated or activate
             self._pending.append(self._closer.submit(self._connect, rec, bp, active))
         ep.rec = rec
         rec.send_recording_name(name)
@@ -984,7 +994,9 @@ def _reader(path: str | os.PathLike):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "no footer" legacy warning; we scan anyway
             reader = RrdReader(path)
-            chunks = reader.stream().to_chunks()
+            # A blueprint file (.rbl, e.g. a viewer's saved layout) holds no recording.
+            chunks = reader.stream().to_chunks() if reader.recordings() or not \
+                reader.blueprints() else []
     except Exception as e:  # noqa: BLE001 - RuntimeError/ValueError from the Rust reader
         first = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise ValueError(f"{path}: not a valid Rerun .rrd recording ({first})") from None
@@ -1008,7 +1020,7 @@ def read_rrd_summary(path: str | os.PathLike) -> dict[str, int]:
 
 def read_rrd_info(path: str | os.PathLike) -> dict[str, Any]:
     """Recording/application ids, the stored blueprint's views and panels, and the recording
-    properties.
+    properties, of a .rrd file (or of a blueprint file, .rbl: no recording, no properties).
 
     Returns ``{"recording_ids", "application_ids", "has_blueprint", "views": [(class, origin)],
     "view_names": {name: (class, origin)}, "panels": {"blueprint_panel" | "selection_panel" |
