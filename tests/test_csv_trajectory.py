@@ -297,3 +297,77 @@ def test_fuzz_valid_files_load_and_sample_finite(rows):
             assert np.all(np.isfinite(arr))
     finally:
         os.remove(path)
+
+
+# --------------------------------------------------------------------------------------------
+# A reference below the ground
+
+
+def _descent_csv(tmp_path, depth: float = 6.75) -> str:
+    """A trajectory that descends `depth` m from its start (min-jerk over 4 s, then holds)."""
+    t = np.arange(0.0, 6.01, 0.1)
+    s = np.clip(t / 4.0, 0.0, 1.0)
+    z = -depth * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    rows = "\n".join(f"{ti:.2f},0,0,{zi:.6f}" for ti, zi in zip(t, z, strict=True))
+    return write(tmp_path, "t,x,y,z\n" + rows + "\n", "descent.csv")
+
+
+def test_a_reference_below_the_ground_is_refused_with_the_start_height_it_needs(tmp_path):
+    """It used to be flown into the ground without a word: 6.75 m down from a 2 m start."""
+    from flightrl.envs import FlightEnv
+
+    import re
+
+    path = _descent_csv(tmp_path)
+    with pytest.raises(ValueError) as e:
+        FlightEnv(manoeuvre=path)  # the quadrotor starts 2 m up; it crashes below 0.1 m
+    msg = str(e.value)
+    # 6.75 m, and a spline overshoot of a few mm
+    assert re.search(r"goes 6\.7[5-9] m below its start: its lowest point \(t = 4\.\d\d s\) is "
+                     r"4\.7[5-9] m below the ground when starting 2 m up", msg), msg
+    assert "crash height 0.1 m, so it would fly into the ground" in msg
+    need = float(re.search(r"--origin-agl (\d+\.\d+)\)$", msg).group(1))
+    assert 6.85 <= need <= 6.9
+    with pytest.raises(ValueError, match="below its start"):
+        FlightEnv(manoeuvre=path, origin_agl=need - 0.01)
+    env = FlightEnv(manoeuvre=path, origin_agl=need)  # the lowest point at the crash height
+    assert env.config.origin_agl == need
+    env.close()
+
+
+def test_a_drawn_reference_below_the_ground_is_refused_at_reset(tmp_path):
+    from flightrl.envs import FlightEnv
+    from flightrl.manoeuvres import ReferenceDistribution
+
+    class Source(ReferenceDistribution):
+        """Draws the descent; flies as a hover until the first draw."""
+
+        spec, first, then = "test-source", make("hover:duration=6"), load_csv(_descent_csv(tmp_path))
+        duration = first.duration
+
+        def sample(self, t):
+            return self.first.sample(t)
+
+        def draw(self, rng):
+            return self.then
+
+    env = FlightEnv(reference=Source())
+    with pytest.raises(ValueError, match=r"descent\.csv goes 6\.75 m below its start"):
+        env.reset(seed=0)
+    env.close()
+
+
+def test_fly_and_eval_refuse_it_in_one_line_and_fly_it_from_higher_up(tmp_path, cli,
+                                                                        one_error_line):
+    path = _descent_csv(tmp_path)
+    for argv in (["fly", "--manoeuvre", path, "--out", str(tmp_path / "fly")],
+                 ["eval", "--controller", "pid", "--trajectory", path, "--episodes", "1",
+                  "--out", str(tmp_path / "eval")]):
+        rc, _, err = cli(argv)
+        line = one_error_line(err)
+        assert rc == 2 and " m below its start" in line and "start at least 6.8" in line
+    assert not (tmp_path / "fly").exists() and not (tmp_path / "eval").exists()
+    rc, out, err = cli(["fly", "--manoeuvre", path, "--origin-agl", "8", "--out",
+                        str(tmp_path / "fly")])
+    assert rc == 0, err
+    assert "ok" in out  # flown down to 1.25 m above the ground, no crash
