@@ -16,7 +16,8 @@ import sys
 
 from flightrl.cli.common import EXIT_USAGE, CliError, add_rerun_args, check_rerun_args
 
-__all__ = ["COMMAND_MODULES", "EXIT_USAGE", "CliError", "add_rerun_args", "build_parser", "main"]
+__all__ = ["COMMAND_MODULES", "EXIT_USAGE", "ArgumentParser", "CliError", "add_rerun_args",
+           "build_parser", "main"]
 
 # The modules that add subcommands, in help order. A tuple lists the places one may be found
 # (the first that exists is used).
@@ -47,8 +48,19 @@ def _registrars() -> list:
     return out
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with its usage errors (an unknown flag or command, a value that is not
+    a number, a required option missing) as the one line `flightrl: error: ...`, exit code 2,
+    instead of the usage text and `flightrl SUBCOMMAND: error: ...`. The subcommands' parsers
+    are of this class too (add_subparsers uses the parent's class)."""
+
+    def error(self, message: str):
+        text = " ".join(str(message).split())
+        self.exit(EXIT_USAGE, f"flightrl: error: {text} (see: {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="flightrl",
         description="Flight-control RL for quadrotors and helicopters on JSBSim.",
     )
@@ -58,11 +70,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _subparser(parser: argparse.ArgumentParser, name: str | None) -> argparse.ArgumentParser | None:
+    """The parser of subcommand `name`, or None."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices.get(name)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # named with the subcommand's own --help
+        sub = _subparser(parser, getattr(args, "command", None)) or parser
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
+        print("flightrl: error: a command is needed (see: flightrl --help)", file=sys.stderr)
         return EXIT_USAGE
     try:
         check_rerun_args(args)
