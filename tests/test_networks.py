@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from flightrl.agents import losses
 from flightrl.agents.ddpg import DDPG, preset
 from flightrl.agents.networks import ACTIVATIONS, Critics, backward, forward_saving, make_actor
 from flightrl.agents.replay import Batch
@@ -114,13 +115,18 @@ def test_ddpg_critic_gradients_are_the_losss_autograd_gradients(overrides, weigh
     metrics = agent.update(batch)
 
     cfg = reference.cfg
-    y = reference.target(batch.reward, batch.next_obs, batch.discount)
-    q = reference.critic(batch.obs, batch.action)
-    if cfg.loss == "mse":
-        per_sample = (q - y).square().sum(0)
-    else:
-        per_sample = F.huber_loss(q, y.expand_as(q), reduction="none", delta=cfg.huber_delta).sum(0)
-    loss = (per_sample * (batch.weights if weighted else 1.0)).mean()
+    # The plain losses of flightrl.agents.losses, drawing the target noise (and an ensemble's
+    # pair) from the agent's generator in the order DDPG.target does.
+    with torch.no_grad():
+        a_next = reference.actor_target(batch.next_obs)
+    noise = (torch.randn(a_next.shape, generator=reference.gen) * cfg.target_noise).clamp(
+        -cfg.target_noise_clip, cfg.target_noise_clip) if cfg.target_noise > 0 else None
+    members = (torch.randperm(cfg.n_critics, generator=reference.gen)[:2]
+               if cfg.n_critics > 2 and cfg.ensemble_target == "pair" else None)
+    y = losses.td_target(reference.critic_target, reference.actor_target, batch.reward,
+                         batch.next_obs, batch.discount, noise, cfg.q_max, members)
+    loss = losses.critic_loss(reference.critic, batch.obs, batch.action, y, cfg.loss,
+                              cfg.huber_delta, batch.weights if weighted else None)
     close(seen[0], torch.autograd.grad(loss, list(reference.critic.parameters())))
     torch.testing.assert_close(metrics["critic_loss"], loss.detach())
 
@@ -138,14 +144,10 @@ def test_ddpg_actor_gradients_are_the_losss_autograd_gradients(overrides):
     actor_loss = agent._actor_step(batch.obs, batch.next_obs)
 
     cfg, actor = reference.cfg, reference.actor
-    action = actor(batch.obs)
-    q_loss = -reference.critic(batch.obs, action, slice(0, 1) if cfg.n_critics <= 2 else None).mean()
-    loss = q_loss
-    if cfg.caps_temporal:
-        loss = loss + cfg.caps_temporal * (action - actor(batch.next_obs)).square().sum(-1).mean()
-    if cfg.caps_spatial:
-        eps = torch.randn(batch.obs.shape, generator=reference.gen) * cfg.caps_sigma
-        loss = loss + cfg.caps_spatial * (action - actor(batch.obs + eps)).square().sum(-1).mean()
+    eps = (torch.randn(batch.obs.shape, generator=reference.gen) * cfg.caps_sigma
+           if cfg.caps_spatial else None)
+    loss, q_loss = losses.actor_loss(actor, reference.critic, batch.obs, batch.next_obs,
+                                     cfg.n_critics, cfg.caps_temporal, cfg.caps_spatial, eps)
     close(seen[0], torch.autograd.grad(loss, list(actor.parameters())))
     torch.testing.assert_close(actor_loss, q_loss.detach())
     assert all(p.grad is None for p in reference.critic.parameters())
