@@ -7,7 +7,6 @@ import copy
 
 import pytest
 import torch
-import torch.nn.functional as F
 
 from flightrl.agents import losses
 from flightrl.agents.ddpg import DDPG, preset
