@@ -28,7 +28,6 @@ import torch
 
 from flightrl.agents.ddpg import DDPG, preset
 from flightrl.envs.discrete import AltitudeConfig, QuadAltitudeDiscreteEnv
-from flightrl.training.offpolicy import MetricsLog
 from flightrl.training.discrete import (
     ALT_BAR_M,
     evaluate_discrete,
@@ -37,6 +36,7 @@ from flightrl.training.discrete import (
     resolve_config,
     train,
 )
+from flightrl.training.offpolicy import MetricsLog
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"

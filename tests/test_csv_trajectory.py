@@ -314,9 +314,9 @@ def _descent_csv(tmp_path, depth: float = 6.75) -> str:
 
 def test_a_reference_below_the_ground_is_refused_with_the_start_height_it_needs(tmp_path):
     """It used to be flown into the ground without a word: 6.75 m down from a 2 m start."""
-    from flightrl.envs import FlightEnv
-
     import re
+
+    from flightrl.envs import FlightEnv
 
     path = _descent_csv(tmp_path)
     with pytest.raises(ValueError) as e:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import flightrl  # noqa: F401  (registers the envs)
-from flightrl.sim.aircraft import AIRCRAFT, RC_HELI, HelicopterSpec
 from flightrl.control.heli import HeliController
 from flightrl.control.registry import make_controller
 from flightrl.envs import FlightEnv
+from flightrl.sim.aircraft import AIRCRAFT, RC_HELI, HelicopterSpec
 from flightrl.sim.jsbsim import InitialState, Simulator
 
 HOVER_20S = {"aircraft": "rc-heli", "manoeuvre": "hover:duration=20", "origin_agl": 10.0,

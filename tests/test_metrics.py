@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import flightrl.evaluation.metrics as metrics_mod
-from flightrl.frames import quat_from_axis_angle, quat_from_euler
 from flightrl.evaluation.metrics import Track, aggregate, episode_metrics, format_table
+from flightrl.frames import quat_from_axis_angle, quat_from_euler
 
 DT = 0.001
 

@@ -21,8 +21,8 @@ from flightrl.manoeuvres.base import Reference, RefSample, wrap_angle
 from flightrl.manoeuvres.flatness import flat_attitude
 from flightrl.manoeuvres.params import Manoeuvre, from_spec, param
 from flightrl.manoeuvres.paths import BarrelRoll, Circle, FigureEight, Helix, PowerLoop
-from flightrl.manoeuvres.setpoints import Hover, Step
 from flightrl.manoeuvres.profiles import blend_there_and_back
+from flightrl.manoeuvres.setpoints import Hover, Step
 
 N_SINES = 3  # sines per axis
 _GRID_HZ = 50.0  # grid on which the peak speed / acceleration / extent are measured

@@ -13,7 +13,7 @@ from flightrl.manoeuvres.attitude import Flip, InvertedHover, Pirouette, Roll
 from flightrl.manoeuvres.base import Reference
 from flightrl.manoeuvres.csvref import load_csv
 from flightrl.manoeuvres.hq import Vertical
-from flightrl.manoeuvres.params import Manoeuvre, format_value, param_list, parse_args
+from flightrl.manoeuvres.params import Manoeuvre, format_value, parse_args
 from flightrl.manoeuvres.paths import (
     BarrelRoll,
     Circle,
