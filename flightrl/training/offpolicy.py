@@ -37,6 +37,7 @@ import torch
 
 from flightrl import atomic
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
+from flightrl.agents.policy_file import env_settings_of
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 from flightrl.training.checkpoint import (
     bad,
@@ -170,11 +171,9 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
 
 
 def policy_env_settings(env: EnvConfig) -> dict:
-    """The env settings a policy's inputs and outputs depend on; stored in policy files so
-    `flightrl eval --policy` builds the same interface."""
-    keys = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "lookahead_att", "action_scale",
-            "max_pos_error", "pos_integral", "fine_scale")
-    return {k: getattr(env, k) for k in keys}
+    """The env settings a policy's inputs and outputs depend on (`policy_file.ENV_KEYS`); stored
+    in policy files so `flightrl eval --policy` builds the same interface."""
+    return env_settings_of(env)
 
 
 # ------------------------------------------------------------------------------ checkpoints
