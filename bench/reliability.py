@@ -31,9 +31,14 @@ the fixture files it names, TMPDIR `<case>/tmp`, an address-space limit (RLIMIT_
 The counts come from the outcomes, and every failure is written with a command line that
 reproduces it. Train cases use a tiny config (`tiny.toml`: 1 env, 8 hidden units) and at most
 300 steps; `train --steps` has no upper bound (a huge count is a long run, not an error), so
-no valid count above 300 is drawn. Fly, eval and replay cases keep episodes short and few,
-but huge, negative and non-finite values of every option are drawn too: those must be refused
-quickly, before anything is allocated.
+no valid count above 300 is drawn (nor for `export --rollout-steps`). Fly, eval and replay
+cases keep episodes short and few, but huge, negative and non-finite values of every option are
+drawn too: those must be refused quickly, before anything is allocated. Half the cases are
+tame (every value valid and quick), so that runs that get past the checks are common too.
+Nothing reaches Ray: `eval --workers` goes with `--backend processes`, and `sweep` only gets
+files or numbers it refuses (a local Ray instance takes longer to start than a case may run,
+and its daemons would outlive a killed case). Entries torch and onnxruntime themselves leave
+in TMPDIR (`LIBRARY_TEMP`, one per user) are counted in the report, not as failures.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ import dataclasses
 import json
 import os
 import platform
+import re
 import resource
 import shlex
 import shutil
@@ -153,7 +159,7 @@ def make_fixtures(dest: Path, run=_run_child) -> Path:
 HUGE = ["1e308", "-1e308", "1e309", "inf", "-inf", "nan", "NaN", "1e-300", "-1e-300",
         "9223372036854775808", "18446744073709551617", "1" + "0" * 30, "-" + "9" * 25]
 GARBAGE = ["", " ", "x", "é", "１２", "٣", "1_000", "+5", "5e", "0x10", "1,5", "--", "-",
-           "\x00", "a\nb", "😀", "null", "None", "true"]
+           "a\nb", "😀", "null", "None", "true", "\t", "\x7f"]  # (argv cannot hold a NUL)
 
 
 def numbers(valid: list[str], *, finite_only_huge: bool = False) -> st.SearchStrategy[str]:
@@ -246,33 +252,40 @@ VALID = {
 }
 
 
-def _flags(options: list[tuple[str, st.SearchStrategy[str]]], extra: list[str] = ()) -> st.SearchStrategy[list[str]]:
-    """A few of `options`, each with a drawn value; sometimes a bare or unknown flag. Half the
-    draws are tame: every value from `VALID`, no bare or unknown flag."""
-    @st.composite
-    def build(draw):
-        argv: list[str] = []
-        tame = draw(st.booleans())
-        chosen = draw(st.lists(st.sampled_from(range(len(options))), max_size=min(5, len(options)),
-                               unique=True))
-        for i in chosen:
-            flag, values = options[i]
-            if tame and flag in VALID:
-                values = st.sampled_from(VALID[flag])
-            form = draw(st.integers(0, 9))
-            if form == 0 and not tame:
-                argv.append(flag)  # value missing (or taken from the next flag)
-            elif form == 1:
-                argv.append(f"{flag}={draw(values)}")
-            else:
-                argv += [flag, draw(values)]
-        for flag in extra:
-            if draw(st.booleans()):
-                argv.append(flag)
-        if not tame and draw(st.integers(0, 19)) == 0:
-            argv.append(draw(st.sampled_from(["--bogus", "-x", "--", "extra", "--help", "--hel"])))
-        return argv
-    return build()
+VALID_PATH = {"policy": ["policy.pt", "heli.pt"], "flight": ["flight.npz", "evaldir/flights"],
+              "plot": ["flight.npz", "evaldir", "evaldir/flights"], "config": ["tiny.toml"],
+              "trajectory": ["traj.csv", "é.csv"]}
+
+
+def pick(draw, tame: bool, valid: list[str], hostile: st.SearchStrategy[str]) -> str:
+    """A value: from `valid` in a tame case, else from `hostile` (which may be valid too)."""
+    return draw(st.sampled_from(valid)) if tame else draw(hostile)
+
+
+def flags(draw, tame: bool, options: list[tuple[str, st.SearchStrategy[str]]],
+          extra: list[str] = ()) -> list[str]:
+    """A few of `options`, each with a drawn value (from `VALID` in a tame case); in a hostile
+    case, sometimes a flag without its value or an unknown flag."""
+    argv: list[str] = []
+    chosen = draw(st.lists(st.sampled_from(range(len(options))), max_size=min(5, len(options)),
+                           unique=True))
+    for i in chosen:
+        flag, values = options[i]
+        if tame and flag in VALID:
+            values = st.sampled_from(VALID[flag])
+        form = draw(st.integers(0, 9))
+        if form == 0 and not tame:
+            argv.append(flag)  # value missing (or taken from the next flag)
+        elif form == 1:
+            argv.append(f"{flag}={draw(values)}")
+        else:
+            argv += [flag, draw(values)]
+    for flag in extra:
+        if draw(st.booleans()):
+            argv.append(flag)
+    if not tame and draw(st.integers(0, 19)) == 0:
+        argv.append(draw(st.sampled_from(["--bogus", "-x", "--", "extra", "--help", "--hel"])))
+    return argv
 
 
 RERUN = st.sampled_from(["off", "save", "off", "serve", "connect", "bogus", ""])
@@ -280,11 +293,10 @@ RERUN = st.sampled_from(["off", "save", "off", "serve", "connect", "bogus", ""])
 DEAD_URL = "rerun+http://127.0.0.1:9/proxy"
 
 
-@st.composite
-def rerun_flags(draw) -> list[str]:
-    mode = draw(RERUN)
-    if not draw(st.integers(0, 3)) == 0:
+def rerun_flags(draw, tame: bool) -> list[str]:
+    if draw(st.integers(0, 3)):
         return []
+    mode = draw(st.sampled_from(["off", "save"]) if tame else RERUN)
     if mode == "serve":
         bad = draw(st.sampled_from([["--port", "99999"], ["--port", "-1"], ["--port", "1e309"],
                                     ["--bind", "everywhere"], ["--bind", "é"], ["--port", "nan"]]))
@@ -297,77 +309,100 @@ def rerun_flags(draw) -> list[str]:
 
 AIRCRAFT = st.sampled_from(["quadrotor", "quadrotor", "rc-heli", "ah1s", "blimp", "", "QUADROTOR", "é"])
 SEEDS = numbers(["0", "1", "7", "4294967296"])
-SHORT_DURATION = numbers(["0.2", "0.5", "1", "0"])
 AGL = numbers(["2", "5", "0", "0.5", "-3"])
 EPISODES = numbers(["1", "2", "0"])
 WORKERS = numbers(["1", "2", "0"])
-STEPS = st.one_of(st.integers(1, 300).map(str), numbers(["0", "-1", "1"], finite_only_huge=False)
-                  .filter(lambda v: not _big_valid_int(v)))
 
 
 def _big_valid_int(text: str) -> bool:
-    """A count argparse's int() takes that is over 300: a long, valid training run."""
+    """A count argparse's int() takes that is over 300: a long, valid run."""
     try:
         return int(text) > 300
     except ValueError:
         return False
 
 
+STEPS = st.one_of(st.integers(1, 300).map(str),
+                  numbers(["0", "-1", "1"]).filter(lambda v: not _big_valid_int(v)))
+ROLLOUT = numbers(["5", "0", "-1"]).filter(lambda v: not _big_valid_int(v))
+
+
 @st.composite
 def fly_cases(draw) -> list[str]:
-    argv = ["fly", *draw(_flags([
+    tame = draw(st.booleans())
+    argv = ["fly", *flags(draw, tame, [
         ("--manoeuvre", manoeuvre_specs()), ("--aircraft", AIRCRAFT), ("--wind", wind_specs()),
         ("--seed", SEEDS), ("--origin-agl", AGL),
         ("--controller", st.sampled_from(["pid", "lqr", "", "PID"])),
         ("--video", st.sampled_from(["v.gif", "v.mp4", "v.avi", "", "adir", "../v.gif", "/dev/null"])),
-        ("--out", st.sampled_from(OUTS))]))]
-    argv += draw(rerun_flags())
+        ("--out", st.sampled_from(OUTS))])]
+    argv += rerun_flags(draw, tame)
     # a short episode unless the duration itself is what is fuzzed
-    argv += ["--duration", draw(st.one_of(st.sampled_from(["0.3", "0.5", "1"]), SHORT_DURATION))]
-    return argv
+    return argv + ["--duration", pick(draw, tame, ["0.3", "0.5", "1"],
+                                      numbers(["0.2", "0.5", "1", "0"]))]
 
 
 @st.composite
 def eval_cases(draw) -> list[str]:
-    who = draw(st.sampled_from([["--controller", "pid"], ["--controller", "pid"],
-                                ["--policy", "policy.pt"], ["--policy", "heli.pt"],
-                                ["--controller", "lqr"], ["--policy", draw(st.sampled_from(
-                                    PATHS + ["garbage.pt", "flight.npz", "run/checkpoints/last.pt",
-                                             "text.rrd", "tiny.toml"]))], []]))
-    what = draw(st.sampled_from(["manoeuvre", "manoeuvre", "manoeuvre", "trajectory", "suite", "none"]))
+    tame = draw(st.booleans())
+    if tame:
+        who = draw(st.sampled_from([["--controller", "pid"], ["--policy", "policy.pt"],
+                                    ["--policy", "heli.pt"]]))
+    else:
+        who = draw(st.sampled_from([["--controller", "pid"], ["--controller", "lqr"], [],
+                                    ["--policy", draw(st.sampled_from(
+                                        PATHS + ["garbage.pt", "flight.npz", "run/checkpoints/last.pt",
+                                                 "text.rrd", "tiny.toml", "policy.pt"]))]]))
+    what = draw(st.sampled_from(["manoeuvre", "manoeuvre", "trajectory"] + ([] if tame else ["suite", "none"])))
     argv = ["eval", *who]
     if what == "manoeuvre":
-        # short unless the spec is fuzzed: hover:duration=0.5 is a valid fallback
-        argv += ["--manoeuvre", draw(st.one_of(st.just("hover:duration=0.5"), manoeuvre_specs()))]
+        argv += ["--manoeuvre", pick(draw, tame, VALID["--manoeuvre"], manoeuvre_specs())]
     elif what == "trajectory":
-        argv += ["--trajectory", draw(st.sampled_from(["traj.csv", "é.csv", "garbage.csv",
-                                                       "empty.csv", "adir", "missing.csv",
-                                                       "../traj.csv", "/dev/null", "/dev/zero"]))]
+        argv += ["--trajectory", pick(draw, tame, VALID_PATH["trajectory"], st.sampled_from(
+            ["traj.csv", "garbage.csv", "empty.csv", "adir", "missing.csv", "../traj.csv",
+             "/dev/null", "/dev/zero", "policy.pt"]))]
     elif what == "suite":  # only with a filter that selects nothing, or nonsense: suites are long
         argv += ["--suite", draw(st.sampled_from(["standard", "bogus", "ah1s", "robustness"])),
                  "--only", draw(st.sampled_from(["zz", "é", "Q99", "zz,Q99"]))]
-    argv += draw(_flags([
+    argv += flags(draw, tame, [
         ("--aircraft", AIRCRAFT), ("--episodes", EPISODES), ("--seed", SEEDS),
         ("--wind", wind_specs()), ("--init", init_specs()),
         ("--lead-in", numbers(["0", "0.5", "-1"])), ("--origin-agl", AGL),
         ("--out", st.sampled_from(OUTS)), ("--workers", WORKERS),
         ("--backend", st.sampled_from(["processes", "auto", "ray", "bogus"])),
-        ("--address", st.sampled_from(["auto", "", "ray://127.0.0.1:9"]))]))
-    argv += draw(rerun_flags())
-    if "--episodes" not in " ".join(argv):
+        ("--address", st.sampled_from(["auto", "", "ray://127.0.0.1:9"]))])
+    argv += rerun_flags(draw, tame)
+    if not any(a.startswith("--episodes") for a in argv):
         argv += ["--episodes", "1"]
-    return argv
+    return no_ray(argv)
+
+
+def no_ray(argv: list[str]) -> list[str]:
+    """`argv` kept off Ray (a local Ray instance takes longer to start than a case may run, and
+    its daemons outlive a killed case): with --workers, --backend processes and no --address."""
+    if not any(a.startswith("--workers") for a in argv):
+        return argv
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a in ("--backend", "--address"):
+            skip = True
+            continue
+        if not a.startswith(("--backend=", "--address=")):
+            out.append(a)
+    return out + ["--backend", "processes"]
 
 
 @st.composite
 def train_cases(draw) -> list[str]:
-    argv = ["train", "--no-progress"]
-    cfg = draw(st.sampled_from(["tiny.toml"] * 6 + ["garbage.toml", "empty.toml", "missing.toml",
-                                                     "adir", "../tiny.toml", "/dev/null", "",
-                                                     "policy.pt", "run/config.toml", "sweep.toml"]))
-    argv += ["--config", cfg]
-    argv += ["--steps", draw(STEPS)]
-    argv += draw(_flags([
+    tame = draw(st.booleans())
+    argv = ["train", "--no-progress", "--config", pick(draw, tame, VALID_PATH["config"], st.sampled_from(
+        ["tiny.toml"] * 4 + ["garbage.toml", "empty.toml", "missing.toml", "adir", "../tiny.toml",
+                             "/dev/null", "", "policy.pt", "run/config.toml", "sweep.toml"]))]
+    argv += ["--steps", pick(draw, tame, ["1", "50", "120", "300"], STEPS)]
+    argv += flags(draw, tame, [
         ("--aircraft", AIRCRAFT), ("--manoeuvre", manoeuvre_specs()), ("--wind", wind_specs()),
         ("--origin-agl", AGL), ("--algo", st.sampled_from(["td3", "ddpg", "q-table", "dqn", "sac"])),
         ("--env", st.sampled_from(["flightrl/QuadAltitudeDiscrete-v0", "flightrl/QuadHover-v0",
@@ -376,69 +411,81 @@ def train_cases(draw) -> list[str]:
         ("--run", st.sampled_from(["r", "a/b", "..", ".", "", "é", "x" * 300, "-r", "../r"])),
         ("--resume", st.sampled_from(["run", "missing", "adir", "../run", "", "garbage.bin"])),
         ("--prefill", st.sampled_from(["flight.npz", "adir", "garbage.npz", "missing/*.npz", "*.npz",
-                                       "", "evaldir/flights"]))]))
-    argv += draw(rerun_flags())
-    return argv
+                                       "", "evaldir/flights"]))])
+    return argv + rerun_flags(draw, tame)
 
 
 @st.composite
 def replay_cases(draw) -> list[str]:
-    path = draw(st.sampled_from(["flight.npz"] * 4 + PATHS + ["garbage.npz", "text.rrd",
-                                                               "evaldir", "evaldir/flights",
-                                                               "policy.pt", "tiny.toml"]))
-    argv = ["replay", path, *draw(_flags([("--out", st.sampled_from(OUTS)),
-                                          ("--speed", numbers(["1", "2", "0", "-1"]))],
-                                         extra=["--force", "--resimulate"]))]
-    return argv + draw(rerun_flags())
+    tame = draw(st.booleans())
+    path = pick(draw, tame, VALID_PATH["flight"], st.sampled_from(
+        ["flight.npz"] * 2 + PATHS + ["garbage.npz", "text.rrd", "evaldir", "policy.pt", "tiny.toml"]))
+    argv = ["replay", path, *flags(draw, tame, [("--out", st.sampled_from(OUTS)),
+                                                ("--speed", numbers(["1", "2", "0", "-1"]))],
+                                   extra=["--force", "--resimulate"])]
+    return argv + rerun_flags(draw, tame)
 
 
 @st.composite
 def plot_cases(draw) -> list[str]:
-    path = draw(st.sampled_from(["flight.npz", "evaldir", "evaldir/flights"] * 2 + PATHS
-                                + ["garbage.npz", "run", "tiny.toml"]))
-    return ["plot", path, *draw(_flags([
+    tame = draw(st.booleans())
+    path = pick(draw, tame, VALID_PATH["plot"], st.sampled_from(
+        ["flight.npz", "evaldir"] + PATHS + ["garbage.npz", "run", "tiny.toml"]))
+    return ["plot", path, *flags(draw, tame, [
         ("--out", st.sampled_from(OUTS)),
         ("--compare", st.sampled_from(["evaldir", "adir", "missing", "garbage.bin", ""])),
-        ("--limit", numbers(["1", "2", "0", "-1"]))]))]
+        ("--limit", numbers(["1", "2", "0", "-1"]))])]
 
 
 @st.composite
 def export_cases(draw) -> list[str]:
-    pol = draw(st.sampled_from(["policy.pt"] * 4 + PATHS + ["garbage.pt", "run/checkpoints/last.pt",
-                                                             "heli.pt", "flight.npz"]))
-    argv = ["export", pol]
-    if draw(st.integers(0, 9)):
-        argv += ["--format", draw(st.sampled_from(["c", "c", "torchscript", "onnx", "C", "", "tflite"]))]
-    argv += ["--samples", draw(numbers(["10", "50", "0", "-1"]))]
-    argv += ["--rollout-steps", draw(st.one_of(st.sampled_from(["5", "10", "0"]),
-                                                numbers(["5", "-1"]).filter(lambda v: not _big_valid_int(v))))]
-    argv += draw(_flags([("--out", st.sampled_from(OUTS)), ("--envelope", numbers(["1", "0", "-1"])),
-                         ("--seed", SEEDS)]))
-    return argv
+    tame = draw(st.booleans())
+    argv = ["export", pick(draw, tame, ["policy.pt"], st.sampled_from(
+        ["policy.pt"] * 2 + PATHS + ["garbage.pt", "run/checkpoints/last.pt", "heli.pt", "flight.npz"]))]
+    if tame or draw(st.integers(0, 9)):
+        argv += ["--format", pick(draw, tame, ["c", "torchscript", "onnx"], st.sampled_from(
+            ["c", "torchscript", "onnx", "C", "", "tflite"]))]
+    argv += ["--samples", pick(draw, tame, ["10", "50"], numbers(["10", "50", "0", "-1"]))]
+    argv += ["--rollout-steps", pick(draw, tame, ["5", "10"], ROLLOUT)]
+    return argv + flags(draw, tame, [("--out", st.sampled_from(OUTS)),
+                                     ("--envelope", numbers(["1", "0", "-1"])), ("--seed", SEEDS)])
+
+
+def _positive_int(text: str) -> bool:
+    try:
+        return int(text) >= 1
+    except ValueError:
+        return False
+
+
+NOT_POSITIVE = numbers(["0", "-1"]).filter(lambda v: not _positive_int(v))
 
 
 @st.composite
 def misc_cases(draw) -> list[str]:
     return draw(st.sampled_from([
         ["manoeuvres"], ["aircraft"], ["manoeuvres", "circle"], ["aircraft", "--bogus"], [],
-        ["--help"], ["fyl"], ["é"], [""], ["--version"], ["train", "--help"],
-        ["sweep", "--config", draw(st.sampled_from(["sweep.toml", "garbage.toml", "missing.toml",
-                                                    "adir", "empty.toml", ""]))],
-        ["sweep", "--config", "sweep.toml", "--max-concurrent", draw(numbers(["1", "0"])),
-         "--cpus", draw(numbers(["1", "0"]))],
+        ["--help"], ["fyl"], ["é"], [""], ["--version"], ["train", "--help"], ["eval", "--help"],
+        # sweep only where it is refused before Ray starts (a trial would outlast a case; an
+        # empty sweep file is a valid sweep of the default config)
+        ["sweep", "--config", draw(st.sampled_from(["garbage.toml", "missing.toml", "adir", "",
+                                                    "policy.pt", "tiny.toml"]))],
+        ["sweep", "--config", "sweep.toml", "--max-concurrent", draw(NOT_POSITIVE)],
+        ["sweep", "--config", "sweep.toml", "--cpus", draw(NOT_POSITIVE)],
     ]))
 
 
-CASES = st.one_of(fly_cases(), eval_cases(), train_cases(), replay_cases(), plot_cases(),
-                  export_cases(), misc_cases())
+# The subcommands' strategies and their shares of the cases.
+GROUPS = {"fly": (fly_cases(), 0.18), "eval": (eval_cases(), 0.2), "train": (train_cases(), 0.17),
+          "replay": (replay_cases(), 0.12), "plot": (plot_cases(), 0.1),
+          "export": (export_cases(), 0.13), "misc": (misc_cases(), 0.1)}
+CASES = st.one_of(*(s for s, _ in GROUPS.values()))
 
 
-def draw_cases(n: int, seed: int, strategy: st.SearchStrategy = CASES) -> list[list[str]]:
-    """`n` distinct command lines drawn from `strategy` (hypothesis, seeded: the same `n` and
-    `seed` give the same list)."""
+def _distinct(n: int, seed: int, strategy: st.SearchStrategy) -> list[list[str]]:
     out: list[list[str]] = []
     seen: set[tuple[str, ...]] = set()
-    for attempt in range(50):
+    for attempt in range(20):
         batch: list[list[str]] = []
 
         @settings(max_examples=max(2 * (n - len(out)), 10), database=None, deadline=None,
@@ -450,13 +497,23 @@ def draw_cases(n: int, seed: int, strategy: st.SearchStrategy = CASES) -> list[l
 
         collect()
         for argv in batch:
-            key = tuple(argv)
-            if key not in seen:
-                seen.add(key)
+            if tuple(argv) not in seen:
+                seen.add(tuple(argv))
                 out.append(argv)
                 if len(out) == n:
                     return out
     return out
+
+
+def draw_cases(n: int, seed: int) -> list[list[str]]:
+    """`n` distinct command lines, each subcommand its share (`GROUPS`), interleaved so that any
+    prefix of the list is a mix (hypothesis, seeded: the same `n` and `seed` give the same list;
+    a group with fewer distinct cases than its share gives fewer)."""
+    per = {g: _distinct(max(1, round(n * w)), seed + k, s)
+           for k, (g, (s, w)) in enumerate(GROUPS.items())}
+    keyed = [((i + 0.5) / len(cases), g, argv) for g, cases in per.items()
+             for i, argv in enumerate(cases)]
+    return [argv for *_, argv in sorted(keyed, key=lambda t: t[:2])][:n]
 
 
 # ======================================================================================
@@ -473,6 +530,7 @@ class Result:
     timed_out: bool
     stderr: str
     problems: list[str]
+    library_temp: list[str] = dataclasses.field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -514,8 +572,14 @@ def check_stderr(rc: int | None, err: str) -> list[str]:
     if rc == 2:
         lines = [ln for ln in err.splitlines() if ln.strip()]
         if len(lines) != 1 or not lines[0].startswith("flightrl: error: "):
-            problems.append(f"exit 2 without exactly one `flightrl: error:` line ({len(lines)} lines)")
+            problems.append(f"exit 2 without exactly one error line ({len(lines)} lines on stderr)")
     return problems
+
+
+# What torch and onnxruntime themselves leave in the temp directory, one per user (not per
+# run): torch's compile cache folder (made when an optimiser is built) and onnxruntime's
+# session file. Counted in the report, not failures.
+LIBRARY_TEMP = re.compile(r"tmp/(torchinductor_[^/]+|\.ses)")
 
 
 def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: float,
@@ -568,12 +632,14 @@ def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: f
     if peak_mb > max_rss_gb * 1024:
         problems.append(f"peak RSS {peak_mb:.0f} MB > {max_rss_gb:g} GB")
     after = _tree(case, work)
-    outside = sorted(after - before - {"stdout", "stderr"})
+    new = sorted(after - before - {"stdout", "stderr"})
+    library = [p for p in new if LIBRARY_TEMP.fullmatch(p)]
+    outside = [p for p in new if p not in library]
     if outside:
         problems.append("wrote outside its working directory: " + ", ".join(outside[:5]))
     shutil.rmtree(case, ignore_errors=True)
     return Result(index, argv, group_of(argv), rc, round(wall, 2), round(peak_mb, 1), timed_out,
-                  err[-4000:], problems)
+                  err[-4000:], problems, library)
 
 
 def _kill_group(pid: int, grace: float = 3.0) -> None:
@@ -726,12 +792,20 @@ def write_md(path: Path, args, tables: dict | None, lengths: dict | None, result
     if reruns:
         lines += [f"Timed out under load and passed when run again on their own: "
                   f"{sum(r.ok for r in reruns.values())} of {len(reruns)} (counted as passed).", ""]
+    lib = Counter(p for r in results for p in r.library_temp)
+    if lib:
+        lines += ["Left in the case's TMPDIR by torch and onnxruntime themselves, one per user and "
+                  "not per run (not counted as failures): "
+                  + ", ".join(f"`{p.removeprefix('tmp/')}` ({n} cases)" for p, n in lib.most_common())
+                  + ". torch makes its compile-cache folder when an optimiser is built (every "
+                  "train), onnxruntime its `.ses` file at every ONNX export.", ""]
     lines += ["Peak RSS is the child's `ru_maxrss` from wait4; it includes the bench process's own "
               "(about 100 MB) that the fork carries over.", ""]
     lines += ["### Failures", ""]
     if not failed:
         lines += ["None.", ""]
-    kinds = Counter(p.split(" (")[0].split(":")[0] for r in failed for p in r.problems)
+    kinds = Counter(re.sub(r"\d[\d.]*", "N", p.split(" (")[0].split(": ")[0])
+                    for r in failed for p in r.problems)
     if kinds:
         lines += ["| problem | cases |", "|---|---|"]
         lines += [f"| {k} | {n} |" for k, n in kinds.most_common()]
@@ -792,9 +866,16 @@ def main(argv: list[str] | None = None) -> int:
             if args.budget_s and time.perf_counter() - t0 > args.budget_s:
                 stop.set()
                 return None
-            r = run_case(i, a, fixtures, runs, args.timeout, args.rlimit_gb, args.max_rss_gb)
+            try:
+                r = run_case(i, a, fixtures, runs, args.timeout, args.rlimit_gb, args.max_rss_gb)
+            except Exception as e:  # the bench's own trouble starting the case: a result too
+                r = Result(i, a, group_of(a), None, 0.0, 0.0, False, "",
+                           [f"the bench could not run it ({type(e).__name__}: {e})"])
             with lock:
                 results.append(r)
+                if args.json:
+                    with open(args.json + "l", "a") as f:
+                        f.write(json.dumps(dataclasses.asdict(r)) + "\n")
                 if len(results) % 50 == 0 or not r.ok:
                     bad = sum(not x.ok for x in results)
                     print(f"  {len(results)} run, {bad} failed"
