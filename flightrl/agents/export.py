@@ -190,19 +190,6 @@ def sha256(path: str | os.PathLike) -> str:
 
 # ------------------------------------------------------------------------------ writing
 @contextlib.contextmanager
-def _atomic_target(path: Path) -> Iterator[Path]:
-    """A temp path beside ``path``; renamed onto it when the block succeeds, removed if not."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OSError(f"cannot write {path}: {e.strerror or e}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
 def _quiet_torch() -> Iterator[None]:
     """Silence torch's deprecation notices (torch.jit) and the ONNX exporter's log lines."""
     loggers = [logging.getLogger(n) for n in ("torch.onnx", "torch.export", "torch._export",
@@ -235,7 +222,7 @@ def write_onnx(policy: Policy, path: str | os.PathLike) -> None:
     path = Path(path)
     module = policy.module.cpu().eval()
     example = torch.zeros(2, int(policy.spec["obs_dim"]))
-    with _quiet_torch(), _atomic_target(path) as tmp:
+    with _quiet_torch(), atomic.staged(path) as tmp:
         try:
             program = torch.onnx.export(
                 module, (example,), None, input_names=["obs"], output_names=["action"],

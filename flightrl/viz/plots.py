@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from flightrl import flightlog, frames
+from flightrl import atomic, flightlog, frames
 
 EULER_MAX_TILT_DEG = 60.0  # Euler angles are drawn only below this tilt
 SATURATION = 0.99  # |action| at or above this counts as saturated
@@ -60,13 +60,7 @@ def _figure(width_in: float, height_in: float):
 def _save(fig, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        fig.savefig(tmp, format="png", dpi=_DPI)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic.write(path, lambda f: fig.savefig(f, format="png", dpi=_DPI))
     fig.clear()
     return path
 
@@ -464,9 +458,7 @@ def eval_report(eval_dir: str | os.PathLike, out_dir: str | os.PathLike,
             md += [f"- {lab}: no flight logs for this manoeuvre", ""]
     report = out_dir / "report.md"
     out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = report.with_name(f".report.md.tmp{os.getpid()}")
-    tmp.write_text("\n".join(md))
-    os.replace(tmp, report)
+    atomic.write_text(report, "\n".join(md))
     written.append(report)
     return written
 
