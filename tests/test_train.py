@@ -459,6 +459,29 @@ def test_a_double_ctrl_c_during_start_up_exits_quietly(tmp_path):
 
 
 
+
+def test_a_ctrl_c_during_start_up_stops_the_run_at_its_first_step(tmp_path):
+    """A SIGINT while the collector is forked used to raise KeyboardInterrupt inside the fork's
+    handlers, where Python swallows it ("Exception ignored in ... _releaseLock"): the run went
+    on training. The loop's handler is in from the start: the run stops before its first
+    iteration, with a final checkpoint, and no evaluation."""
+    cfg = _config(tmp_path, steps=200_000)
+    for attempt in range(3):
+        run = tmp_path / "logs" / f"s{attempt}"
+        proc = _spawn("--config", str(cfg), "--run", run.name)
+        lines: list[str] = []
+        for line in proc.stderr:
+            lines.append(line)
+            if line.startswith("run "):
+                break
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=120)
+        err = "".join(lines) + rest
+        assert proc.returncode == 130, err
+        assert "stopped at step 0 " in err and "Exception ignored" not in err, err
+        assert load_checkpoint(run / "checkpoints" / "last.pt")["step"] == 0
+        assert not (run / "policy.pt").exists()
+
 # ---------------------------------------------------------------------- Rerun server options
 def test_rerun_serve_gets_the_port_bind_and_web_options(tmp_path, monkeypatch):
     """`train --rerun serve --port P --bind ADDR --web` hands them to the Rerun sink (the

@@ -6,8 +6,11 @@
   none), probed for writing, cleared of the temp files of killed processes, `config.toml`
   written, and held under an exclusive `RunLock` for the run's life;
 - `metrics.jsonl` (`MetricsLog`), with a "resume" row where a resumed run restarts;
-- SIGINT and SIGTERM: the first one stops the run cleanly (the loop finishes its iteration, then
-  the final checkpoint); later ones are ignored, so a second Ctrl-C cannot cut that short;
+- SIGINT and SIGTERM, from entering the loop's context (the trainer's set-up included) to
+  leaving it: the first one stops the run cleanly (the loop finishes its iteration, then the
+  final checkpoint; a signal during set-up stops it before its first iteration); later ones
+  are ignored, so a second Ctrl-C cannot cut that short. No KeyboardInterrupt is raised in
+  between: one raised inside a fork's handlers was swallowed, and the run went on;
 - the progress bar (tqdm, on stderr);
 - the cadence: a "train" row every `log_every` steps, an evaluation every `eval_every`, a
   checkpoint every `checkpoint_every`, and the final checkpoint (and evaluation) at the end.
@@ -308,8 +311,9 @@ class Task(Protocol):
 class RunLoop:
     """One run's directory, log, signals, progress bar and cadence (see the module doc).
 
-    Use as a context manager: leaving it closes the metrics log and releases the lock, whatever
-    happened. `after_signal="ignore"` leaves SIGINT / SIGTERM ignored once a signal stopped the
+    Use as a context manager: entering it catches SIGINT / SIGTERM; leaving it closes the
+    metrics log, releases the lock and restores the signal handlers, whatever happened.
+    `after_signal="ignore"` leaves SIGINT / SIGTERM ignored once a signal stopped the
     run (for a process about to exit: a second Ctrl-C then cannot interrupt its shutdown);
     "restore" puts the previous handlers back."""
 
@@ -333,13 +337,19 @@ class RunLoop:
         self.next_log = self.next_eval = self.next_ckpt = 0
         self.t_start = time.perf_counter()
         self._lock: RunLock | None = None
+        self._old_handlers: dict = {}
 
     # ------------------------------------------------------------------------- directory
     def __enter__(self) -> RunLoop:
+        self._old_handlers = self._install_signals()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        try:
+            self.close()
+        finally:
+            self._restore_signals(self._old_handlers)
+            self._old_handlers = {}
 
     def lock(self) -> None:
         """Take the run directory's lock (it must exist); a no-op if this loop holds it."""
@@ -405,46 +415,43 @@ class RunLoop:
 
     def run(self, task: Task, step: int) -> int:
         """Run `task` from `step` to the cadence's last step (or a stop); then the final
-        checkpoint and, if the task wants one, a final evaluation. Returns the last step."""
+        checkpoint and, if the task wants one, a final evaluation (none for a run stopped
+        before its first iteration). Returns the last step."""
         c = self.cadence
         self.start_step = step
         # The next steps due; a task may read them (e.g. to prepare a row only when one is due).
         self.next_ckpt = (step // c.checkpoint_every + 1) * c.checkpoint_every
         self.next_eval = (step // c.eval_every + 1) * c.eval_every
         self.next_log = step + c.log_every
-        old = self._install_signals()
+        bar = progress_bar(c.steps, step, self.progress)
+        self.t_start = time.perf_counter()
+        clean = False
         try:
-            bar = progress_bar(c.steps, step, self.progress)
-            self.t_start = time.perf_counter()
-            clean = False
-            try:
-                while step < c.steps and not self._should_stop():
-                    n = task.advance(step)
-                    step += n
-                    bar.update(n)
-                    if step >= self.next_log:
-                        self.next_log += c.log_every
-                        row = task.train_row(step)
-                        self.log.write("train", step, **row)
-                        bar.set_postfix(task.postfix(row, self.last_eval), refresh=False)
-                    if step >= self.next_eval or (c.eval_at_last_step and step >= c.steps):
-                        self.next_eval += c.eval_every
-                        self.evaluate(task, step)
-                        bar.set_postfix(task.postfix({}, self.last_eval), refresh=False)
-                    if step >= self.next_ckpt:
-                        self.next_ckpt += c.checkpoint_every
-                        task.checkpoint(step)
-                        self.log.write("checkpoint", step)
-                clean = True
-            finally:
-                bar.close()
-                task.stop(clean)
-            task.checkpoint(step)
-            self.log.write("checkpoint", step, final=True)
-            if task.final_eval(self.stopped):
-                self.evaluate(task, step)
+            while step < c.steps and not self._should_stop():
+                n = task.advance(step)
+                step += n
+                bar.update(n)
+                if step >= self.next_log:
+                    self.next_log += c.log_every
+                    row = task.train_row(step)
+                    self.log.write("train", step, **row)
+                    bar.set_postfix(task.postfix(row, self.last_eval), refresh=False)
+                if step >= self.next_eval or (c.eval_at_last_step and step >= c.steps):
+                    self.next_eval += c.eval_every
+                    self.evaluate(task, step)
+                    bar.set_postfix(task.postfix({}, self.last_eval), refresh=False)
+                if step >= self.next_ckpt:
+                    self.next_ckpt += c.checkpoint_every
+                    task.checkpoint(step)
+                    self.log.write("checkpoint", step)
+            clean = True
         finally:
-            self._restore_signals(old)
+            bar.close()
+            task.stop(clean)
+        task.checkpoint(step)
+        self.log.write("checkpoint", step, final=True)
+        if (step > self.start_step or not self.stopped) and task.final_eval(self.stopped):
+            self.evaluate(task, step)
         return step
 
     def summary(self, step: int) -> dict:
