@@ -497,6 +497,9 @@ def test_rerun_serve_gets_the_port_bind_and_web_options(tmp_path, monkeypatch):
         def log_episode(self, log, name):
             seen.setdefault("episodes", []).append(name)
 
+        def log_event(self, *args, **kwargs):
+            pass
+
         def close(self):
             pass
 
