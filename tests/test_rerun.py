@@ -519,3 +519,18 @@ def test_serve_announces_only_the_episodes_and_makes_the_blueprint_active(tmp_pa
     ids = _store_ids(out)
     assert ids["Recording"] == {recording_id("ep one"), recording_id("ep two")}
     assert "true" in ids["activations"]  # the first episode's blueprint replaces any layout
+
+
+def test_training_sends_its_evaluations_to_the_runs_event_log(tmp_path, monkeypatch):
+    """`flightrl train --rerun save`: every evaluation's result is a line of events.rrd, at its
+    training step (a real 600-step run, one evaluation at the end)."""
+    from flightrl.cli import main as cli_main
+
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(["train", "--steps", "600", "--run", "ev", "--rerun", "save",
+                     "--no-progress"]) == 0
+    rows = read_rrd_rows(tmp_path / "logs" / "ev" / "rerun" / "events.rrd", "/events")
+    texts = [r["TextLog:text"] for r in rows]
+    assert any(t.startswith("eval at step 600 (online actor): success") for t in texts), texts
+    assert any(t.startswith("eval at step 600 (target actor)") for t in texts), texts
+    assert all(r["train_step"] == 600 for r in rows)

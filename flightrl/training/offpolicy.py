@@ -419,6 +419,12 @@ class Trainer:
             self._record_eval_episode(step)
         agg = rec["aggregate"]
         m = agg["metrics"]
+        if self.sink is not None:  # the evaluation's result in the run's Rerun event log
+            which = "online" if actor is self.agent.actor else "target"
+            self.sink.log_event(
+                f"eval at step {step} ({which} actor): success {agg['success_rate']:.0%}, crashes "
+                f"{agg['crash_rate']:.0%}, position RMSE {m['pos_rmse_m']['mean']:.3f} m",
+                step=step, level="WARN" if agg["crash_rate"] > 0 else "INFO")
         return {
             "success_rate": agg["success_rate"], "crash_rate": agg["crash_rate"],
             "pos_rmse_m": m["pos_rmse_m"]["mean"], "pos_rmse_worst_m": m["pos_rmse_m"]["worst"],
