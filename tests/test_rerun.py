@@ -6,6 +6,7 @@ import os
 import socket
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -521,9 +522,10 @@ def test_serve_announces_only_the_episodes_and_makes_the_blueprint_active(tmp_pa
     assert "true" in ids["activations"]  # the first episode's blueprint replaces any layout
 
 
-def test_training_sends_its_evaluations_to_the_runs_event_log(tmp_path, monkeypatch):
+def test_training_sends_its_evaluations_to_the_runs_event_log(tmp_path, monkeypatch, capsys):
     """`flightrl train --rerun save`: every evaluation's result is a line of events.rrd, at its
-    training step (a real 600-step run, one evaluation at the end)."""
+    training step (a real 600-step run, one evaluation at the end); the run ends by naming the
+    command that plots its learning curves."""
     from flightrl.cli import main as cli_main
 
     monkeypatch.chdir(tmp_path)
@@ -534,3 +536,4 @@ def test_training_sends_its_evaluations_to_the_runs_event_log(tmp_path, monkeypa
     assert any(t.startswith("eval at step 600 (online actor): success") for t in texts), texts
     assert any(t.startswith("eval at step 600 (target actor)") for t in texts), texts
     assert all(r["train_step"] == 600 for r in rows)
+    assert f"learning curves: flightrl plot {Path('logs') / 'ev'}" in capsys.readouterr().err

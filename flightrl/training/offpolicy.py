@@ -551,6 +551,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
           f"{summary['wall_s']:.0f} s; last eval: success {ev.get('success_rate', 0):.0%}, "
           f"pos RMSE {ev.get('pos_rmse_m', float('nan')):.3f} m; policy: {run_dir / 'policy.pt'}",
           file=sys.stderr)
+    print(f"learning curves: flightrl plot {run_dir}", file=sys.stderr)
     return summary
 
 
