@@ -878,8 +878,8 @@ def test_replay_buffer_bigger_than_memory_is_refused_before_allocating(tmp_path)
     the machine: it would fail with MemoryError instead of the clear ValueError."""
     code = ("import resource\n"
             "resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))\n"
-            "from flightrl.agents.replay import ReplayBuffer, _available_memory\n"
-            "n = int(_available_memory() * 2 / 370)\n"
+            "from flightrl.agents.replay import ReplayBuffer, available_memory\n"
+            "n = int(available_memory() * 2 / 370)\n"
             "try:\n    ReplayBuffer(43, 4, n)\nexcept ValueError as e:\n    print(e)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -121,7 +121,7 @@ class SumTree:
         return i - self.size
 
 
-def _available_memory() -> int | None:
+def available_memory() -> int | None:
     """Bytes of memory available to allocate now (Linux MemAvailable), or None if unknown."""
     try:
         with open("/proc/meminfo") as f:
@@ -189,7 +189,7 @@ class ReplayBuffer:
         self.device = torch.device(device)
 
         need = self.capacity * (4 * (2 * self.obs_dim + self.act_dim + 2) + 2 + (64 if prioritized else 0))
-        have = _available_memory()
+        have = available_memory()
         if have is not None and need > have:  # _zeros touches every page: this would be an OOM kill
             raise ValueError(
                 f"a replay buffer of {self.capacity:,} transitions needs {need / 2**30:.1f} GiB, more "

@@ -11,16 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-
-def _meminfo_available() -> int | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
+from flightrl.agents import replay
 
 
 def _cgroup_room() -> int | None:
@@ -42,7 +33,7 @@ def _cgroup_room() -> int | None:
 
 def available_memory() -> int | None:
     """Bytes this process can allocate now, or None if nothing can tell."""
-    have = _meminfo_available()
+    have = replay.available_memory()
     if have is None:
         try:
             import psutil
