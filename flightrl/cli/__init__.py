@@ -24,10 +24,10 @@ __all__ = ["COMMAND_MODULES", "EXIT_USAGE", "ArgumentParser", "CliError", "add_r
 COMMAND_MODULES: tuple[str | tuple[str, ...], ...] = (
     "flightrl.cli.fly",
     "flightrl.cli.info",
-    ("flightrl.cli.train", "flightrl.training.offpolicy"),
+    "flightrl.cli.train",
     "flightrl.cli.eval",
     "flightrl.cli.replay",
-    ("flightrl.cli.sweep", "flightrl.training.sweep"),
+    "flightrl.cli.sweep",
     "flightrl.cli.plot",
     "flightrl.cli.export",
 )
