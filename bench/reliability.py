@@ -485,8 +485,9 @@ CASES = st.one_of(*(s for s, _ in GROUPS.values()))
 def _distinct(n: int, seed: int, strategy: st.SearchStrategy) -> list[list[str]]:
     out: list[list[str]] = []
     seen: set[tuple[str, ...]] = set()
+    batch: list[list[str]] = []
     for attempt in range(20):
-        batch: list[list[str]] = []
+        batch.clear()
 
         @settings(max_examples=max(2 * (n - len(out)), 10), database=None, deadline=None,
                   phases=[Phase.generate], suppress_health_check=list(HealthCheck))
