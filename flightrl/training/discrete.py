@@ -54,11 +54,17 @@ from flightrl.evaluation.discrete import (  # noqa: F401  (ALT_BAR_M, ALT_HOLD_S
 )
 from flightrl.training.checkpoint import bad, check_agent_state, check_count, check_score
 from flightrl.training.config import from_dict, load_toml, to_toml
-from flightrl.training.loop import Cadence, EvalResult, Hooks, RunLoop, check_run_name
+from flightrl.training.loop import (
+    MAX_EVAL_EPISODES,
+    MAX_TORCH_THREADS,
+    Cadence,
+    EvalResult,
+    Hooks,
+    RunLoop,
+    check_settings,
+)
 
 ALGOS = ("q-table", "model-vi", "dqn")
-MAX_EVAL_EPISODES = 10_000
-MAX_TORCH_THREADS = 256
 
 
 @dataclass
@@ -90,10 +96,7 @@ class DiscreteTrainSettings:
             (self.torch_threads <= MAX_TORCH_THREADS,
              f"torch_threads must be <= {MAX_TORCH_THREADS}, got {self.torch_threads}"),
         ]
-        for ok, msg in checks:
-            if not ok:
-                raise ValueError(f"train.{msg}")
-        check_run_name(self.run, "train.run")
+        check_settings(checks, self.run)
 
 
 @dataclass

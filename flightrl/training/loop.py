@@ -41,6 +41,19 @@ from flightrl import atomic
 RUN_NAME = re.compile(r"[A-Za-z0-9_.-]+")
 
 
+MAX_TORCH_THREADS = 256
+MAX_EVAL_EPISODES = 10_000  # episodes per evaluation round
+
+
+def check_settings(checks: list[tuple[bool, str]], run: object) -> None:
+    """A trainer's `[train]` checks: ValueError "train.<message>" for the first one that fails,
+    then the run name (`check_run_name`)."""
+    for ok, msg in checks:
+        if not ok:
+            raise ValueError(f"train.{msg}")
+    check_run_name(run, "train.run")
+
+
 def check_run_name(name: object, key: str = "run") -> None:
     """ValueError unless `name` is a single path component of letters, digits and `-_.`."""
     if not (isinstance(name, str) and RUN_NAME.fullmatch(name) and name not in (".", "..")):

@@ -49,19 +49,20 @@ from flightrl.training.checkpoint import (
 from flightrl.training.collector import Collector
 from flightrl.training.config import load_toml, merge, to_toml
 from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.training.offpolicy's before the loop had its module)
+    MAX_EVAL_EPISODES,
+    MAX_TORCH_THREADS,
     Cadence,
     EvalResult,
     Hooks,
     MetricsLog,
     RunLoop,
     check_run_name,
+    check_settings,
 )
 from flightrl.training.resources import check_replay_memory
 
 # Bounds on the sizes a config may ask for: each is checked before anything is allocated.
 MAX_ENVS = 256  # environments (JSBSim instances) of one run
-MAX_TORCH_THREADS = 256
-MAX_EVAL_EPISODES = 10_000  # episodes per evaluation round
 MAX_BUFFER_SIZE = 1_000_000_000  # transitions (370 GB at the default observation)
 MAX_SAMPLES_PER_STEP = 1 << 22  # replay samples drawn per iteration: batch x updates per iteration
 
@@ -114,10 +115,7 @@ class TrainSettings:
             (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
             (self.curriculum_pos_weight >= 0, "curriculum_pos_weight must be >= 0"),
         ]
-        for ok, msg in checks:
-            if not ok:
-                raise ValueError(f"train.{msg}")
-        check_run_name(self.run, "train.run")
+        check_settings(checks, self.run)
 
 
 @dataclass
