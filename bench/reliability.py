@@ -2,7 +2,8 @@
 table, then fuzzes the `flightrl` command line, each case a child process.
 
     python bench/reliability.py [--cases 2000] [--seed 0] [--workers 2] [--timeout 30]
-                                [--budget-s 0] [--no-tables] [--out bench/results/reliability.md]
+                                [--mode fork|subprocess] [--budget-s 0] [--no-tables]
+                                [--out bench/results/reliability.md]
     python bench/reliability.py --make-fixtures DIR   # the files a reproduction needs, in DIR
 
 Part 1, the case tables: `pytest -m "not slow" tests/test_reliability.py` in a child with
@@ -14,9 +15,12 @@ Part 2, the CLI fuzz: hypothesis strategies (`CASES`) draw command lines over th
 their flags and spec strings: manoeuvre specs (`circle:radius=...`), winds (`steady:...`,
 `dryden:...`, `gust:...`, `+`-combined), `--init` strings, numbers (huge, negative, nan, inf,
 1e308, 1e-300, non-ASCII digits), unicode, empty strings, `../` paths, directories, missing,
-empty and garbage files where a policy, trajectory, config or flight log is expected. Each runs
-as `python -m flightrl.cli ARGV` with its working directory a fresh `<case>/d1/d2/w` holding
-the fixture files it names, TMPDIR `<case>/tmp`, an address-space limit (RLIMIT_AS,
+empty and garbage files where a policy, trajectory, config or flight log is expected. The
+bench imports the CLI once (torch, numpy, JSBSim: `PRELOAD`), then forks one child per case
+(`--mode fork`, the default; `--mode subprocess` runs each as a fresh `python -m flightrl.cli
+ARGV` instead, an import of torch each). Each child has its own session, its working
+directory a fresh `<case>/d1/d2/w` holding the fixture files it names, TMPDIR `<case>/tmp`,
+stdin /dev/null, stdout and stderr to files in `<case>`, an address-space limit (RLIMIT_AS,
 `--rlimit-gb`, default 2.5) and a time bound (`--timeout`). A case fails when:
 
 - the exit code is not 0 or 2 (a signal, an abort, exit 1 from an escaped exception);
@@ -44,8 +48,10 @@ in TMPDIR (`LIBRARY_TEMP`, one per user) are counted in the report, not as failu
 from __future__ import annotations
 
 import argparse
+import atexit
 import concurrent.futures as futures
 import dataclasses
+import io
 import json
 import os
 import platform
@@ -59,6 +65,8 @@ import sys
 import tempfile
 import threading
 import time
+import traceback
+import types
 import xml.etree.ElementTree as ET
 from collections import Counter
 from pathlib import Path
@@ -583,9 +591,8 @@ def check_stderr(rc: int | None, err: str) -> list[str]:
 LIBRARY_TEMP = re.compile(r"tmp/(torchinductor_[^/]+|\.ses)")
 
 
-def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: float,
-             rlimit_gb: float, max_rss_gb: float) -> Result:
-    """Run `python -m flightrl.cli argv` in a fresh directory under `base`; check it."""
+def _prepare(index: int, argv: list[str], fixtures: Path, base: Path) -> tuple[Path, Path, Path, set[str]]:
+    """A fresh `<case>/d1/d2/w` holding the fixture files `argv` names, and `<case>/tmp`."""
     case = base / f"c{index:05d}"
     work = case / "d1" / "d2" / "w"
     tmp = case / "tmp"
@@ -597,7 +604,35 @@ def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: f
             shutil.copytree(src, work / name)
         else:
             shutil.copy(src, work / name)
-    before = _tree(case, work)
+    return case, work, tmp, _tree(case, work)
+
+
+def _verdict(index: int, argv: list[str], case: Path, work: Path, before: set[str], rc: int | None,
+             wall: float, usage, timed_out: bool, timeout: float, max_rss_gb: float) -> Result:
+    """Check one finished case (exit code, stderr, peak RSS, files left) and remove its directory."""
+    err = (case / "stderr").read_bytes().decode("utf-8", "replace")
+    peak_mb = usage.ru_maxrss / 1024
+    problems = [] if timed_out else check_stderr(rc, err)
+    if timed_out:
+        problems.append(f"timed out after {timeout:g} s")
+    if peak_mb > max_rss_gb * 1024:
+        problems.append(f"peak RSS {peak_mb:.0f} MB > {max_rss_gb:g} GB")
+    after = _tree(case, work)
+    new = sorted(after - before - {"stdout", "stderr"})
+    library = [p for p in new if LIBRARY_TEMP.fullmatch(p)]
+    outside = [p for p in new if p not in library]
+    if outside:
+        problems.append("wrote outside its working directory: " + ", ".join(outside[:5]))
+    shutil.rmtree(case, ignore_errors=True)
+    return Result(index, argv, group_of(argv), rc, round(wall, 2), round(peak_mb, 1), timed_out,
+                  err[-4000:], problems, library)
+
+
+def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: float,
+             rlimit_gb: float, max_rss_gb: float) -> Result:
+    """Run `python -m flightrl.cli argv` (a fresh interpreter) in a fresh directory under
+    `base`; check it. `--mode subprocess`; the default is `run_cases_forked`."""
+    case, work, tmp, before = _prepare(index, argv, fixtures, base)
     out_path, err_path = case / "stdout", case / "stderr"
     limit = int(rlimit_gb * (1 << 30))
 
@@ -624,23 +659,150 @@ def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: f
         wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here: tell Popen
     _kill_group(proc.pid, grace=0)  # anything the case left running in its session
-    rc = proc.returncode
-    err = err_path.read_bytes().decode("utf-8", "replace")
-    peak_mb = usage.ru_maxrss / 1024
-    problems = [] if timed_out else check_stderr(rc, err)
-    if timed_out:
-        problems.append(f"timed out after {timeout:g} s")
-    if peak_mb > max_rss_gb * 1024:
-        problems.append(f"peak RSS {peak_mb:.0f} MB > {max_rss_gb:g} GB")
-    after = _tree(case, work)
-    new = sorted(after - before - {"stdout", "stderr"})
-    library = [p for p in new if LIBRARY_TEMP.fullmatch(p)]
-    outside = [p for p in new if p not in library]
-    if outside:
-        problems.append("wrote outside its working directory: " + ", ".join(outside[:5]))
-    shutil.rmtree(case, ignore_errors=True)
-    return Result(index, argv, group_of(argv), rc, round(wall, 2), round(peak_mb, 1), timed_out,
-                  err[-4000:], problems, library)
+    return _verdict(index, argv, case, work, before, proc.returncode, wall, usage, timed_out,
+                    timeout, max_rss_gb)
+
+
+# --------------------------------------------------------------------------------------
+# The forked runner (the default): the parent imports what every case imports once, then
+# forks one child per case.
+# --------------------------------------------------------------------------------------
+# Imported by the parent before it forks: the CLI and its parser (torch, numpy), JSBSim, the
+# env, the trainer, the evaluation and export code. Not Rerun or onnxruntime: importing them
+# starts threads (unsafe to fork) and reserves 1.5 GB of address space.
+PRELOAD = ("flightrl.cli", "flightrl.sim.jsbsim", "flightrl.envs.flight_env",
+           "flightrl.evaluation.fly", "flightrl.evaluation.runner", "flightrl.training.offpolicy",
+           "flightrl.training.sweep", "flightrl.logs.replay", "flightrl.agents.export",
+           "gymnasium", "matplotlib")
+
+
+def preload() -> None:
+    """Import `PRELOAD` and build the CLI's parser (which imports its subcommands) here, once."""
+    import importlib
+
+    for name in PRELOAD:
+        importlib.import_module(name)
+    from flightrl.cli import build_parser
+
+    build_parser()
+
+
+def _cli_main(argv: list[str]) -> int | None:
+    from flightrl.cli import main
+
+    return main(argv)
+
+
+def _child(argv: list[str], case: Path, work: Path, tmp: Path, limit: int, target) -> None:
+    """In the forked child: its own session, the address-space limit, cwd `work`, TMPDIR
+    `tmp`, stdin /dev/null, stdout and stderr to files in `case`; then `target(argv)` as the
+    `flightrl` entry point runs it (an escaped exception: its traceback and exit code 1;
+    SystemExit: its code), the atexit handlers, and `os._exit`. Never returns."""
+    code = 70
+    try:
+        os.setsid()
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+        os.chdir(work)
+        os.environ["TMPDIR"] = str(tmp)
+        tempfile.tempdir = None  # the parent's cached /tmp
+        for fd, path, flags in ((0, os.devnull, os.O_RDONLY),
+                                (1, case / "stdout", os.O_WRONLY | os.O_CREAT | os.O_TRUNC),
+                                (2, case / "stderr", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)):
+            new = os.open(path, flags, 0o644)
+            os.dup2(new, fd)
+            os.close(new)
+        # fresh text streams on those descriptors, as a new interpreter has (the parent's may be
+        # another program's, e.g. pytest's capture)
+        enc = getattr(sys.__stderr__, "encoding", None) or "utf-8"
+        sys.stdin = sys.__stdin__ = io.TextIOWrapper(io.FileIO(0, "r", closefd=False), enc)
+        sys.stdout = sys.__stdout__ = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), enc,
+                                                       write_through=True)
+        sys.stderr = sys.__stderr__ = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), enc,
+                                                       "backslashreplace", write_through=True)
+        # as `python -m flightrl.cli` has it: no __main__ file for multiprocessing to re-import
+        sys.modules["__main__"] = types.ModuleType("__main__")
+        sys.argv = ["flightrl", *argv]
+        try:
+            rc = target(argv)
+            code = 0 if rc is None else int(rc)
+        except SystemExit as e:
+            if e.code is None or isinstance(e.code, int):
+                code = e.code or 0
+            else:
+                print(e.code, file=sys.stderr)
+                code = 1
+        except BaseException:
+            traceback.print_exc()
+            code = 1
+        atexit._run_exitfuncs()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:
+                traceback.print_exc()
+                code = code or 120
+    except BaseException:
+        try:
+            traceback.print_exc()
+        except BaseException:
+            pass
+    finally:
+        os._exit(code)
+
+
+def run_cases_forked(cases: list[tuple[int, list[str]]], fixtures: Path, base: Path,
+                     timeout: float, rlimit_gb: float, max_rss_gb: float, workers: int = 1,
+                     on_result=None, should_stop=None, target=None) -> list[Result]:
+    """Run each `(index, argv)` of `cases` in a child forked from this process, `workers` at a
+    time, in a fresh directory under `base` (see `_child`); check each as `run_case` does. The
+    exit status and peak RSS come from wait4; a case past `timeout` has its session killed.
+    `on_result(result)` is called as each ends; `should_stop()` is asked before each start.
+    `target(argv)` runs the command (default: `flightrl.cli.main`); call `preload()` first."""
+    target = target or _cli_main
+    limit = int(rlimit_gb * (1 << 30))
+    pending = list(cases)
+    running: dict[int, tuple] = {}
+    results: list[Result] = []
+    try:
+        while pending or running:
+            while pending and len(running) < workers and not (should_stop and should_stop()):
+                index, argv = pending.pop(0)
+                case, work, tmp, before = _prepare(index, argv, fixtures, base)
+                for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+                    if stream is not None:
+                        stream.flush()
+                t0 = time.perf_counter()
+                pid = os.fork()
+                if pid == 0:
+                    _child(argv, case, work, tmp, limit, target)
+                running[pid] = (index, argv, case, work, before, t0)
+            if should_stop and should_stop():
+                pending.clear()
+            if not running:
+                break
+            pid, status, usage = os.wait4(-1, os.WNOHANG)
+            timed_out = False
+            if not pid:
+                late = [p for p, r in running.items() if time.perf_counter() - r[5] > timeout]
+                if not late:
+                    time.sleep(0.02)
+                    continue
+                pid, timed_out = late[0], True
+                _kill_group(pid)
+                _, status, usage = os.wait4(pid, 0)
+            index, argv, case, work, before, t0 = running.pop(pid)
+            wall = time.perf_counter() - t0
+            _kill_group(pid, grace=0)  # anything the case left running in its session
+            r = _verdict(index, argv, case, work, before, os.waitstatus_to_exitcode(status), wall,
+                         usage, timed_out, timeout, max_rss_gb)
+            results.append(r)
+            if on_result:
+                on_result(r)
+    finally:
+        for pid in running:  # interrupted: leave nothing behind
+            _kill_group(pid, grace=0)
+            os.waitpid(pid, 0)
+    return results
 
 
 def _kill_group(pid: int, grace: float = 3.0) -> None:
@@ -773,7 +935,8 @@ def write_md(path: Path, args, tables: dict | None, lengths: dict | None, result
     lines += ["## 2. CLI fuzz", "",
               f"**{ran} command lines run** of {requested} requested"
               + (" (stopped at the time budget)" if stopped_early else "")
-              + f", {args.workers} at a time, in {fuzz_wall / 60:.1f} min; hypothesis seed "
+              + f", {args.workers} at a time ({args.mode} mode), in {fuzz_wall / 60:.1f} min; "
+              f"hypothesis seed "
               f"{args.seed}. Limits: RLIMIT_AS {args.rlimit_gb:g} GB, peak RSS {args.max_rss_gb:g} GB, "
               f"{args.timeout:g} s each.", "",
               "| group | run | passed | failed | exit 0 | exit 2 | median s | max peak RSS MB |",
@@ -800,8 +963,14 @@ def write_md(path: Path, args, tables: dict | None, lengths: dict | None, result
                   + ", ".join(f"`{p.removeprefix('tmp/')}` ({n} cases)" for p, n in lib.most_common())
                   + ". torch makes its compile-cache folder when an optimiser is built (every "
                   "train), onnxruntime its `.ses` file at every ONNX export.", ""]
-    lines += ["Peak RSS is the child's `ru_maxrss` from wait4; it includes the bench process's own "
-              "(about 100 MB) that the fork carries over.", ""]
+    if args.mode == "fork":
+        lines += ["Each case is a child forked from the bench after it has imported the CLI (torch, "
+                  "numpy, JSBSim: `PRELOAD`), in its own session, working directory and TMPDIR. "
+                  "Peak RSS is the child's `ru_maxrss` from wait4; it includes the "
+                  f"{args.parent_rss_mb:.0f} MB the bench had resident when it forked.", ""]
+    else:
+        lines += ["Each case is a fresh `python -m flightrl.cli`. Peak RSS is the child's "
+                  "`ru_maxrss` from wait4.", ""]
     lines += ["### Failures", ""]
     if not failed:
         lines += ["None.", ""]
@@ -825,6 +994,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", type=int, default=2000, help="fuzz command lines (default 2000)")
     ap.add_argument("--seed", type=int, default=0, help="hypothesis seed of the fuzz")
     ap.add_argument("--workers", type=int, default=2, help="cases run at a time (default 2)")
+    ap.add_argument("--mode", choices=("fork", "subprocess"), default="fork",
+                    help="each case a child forked from the bench after it has imported the CLI "
+                         "(default), or a fresh `python -m flightrl.cli` (slower: an import each)")
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds a case may run")
     ap.add_argument("--rlimit-gb", type=float, default=2.5, help="RLIMIT_AS of each case, GB")
     ap.add_argument("--max-rss-gb", type=float, default=2.0, help="peak RSS a case may reach, GB")
@@ -860,18 +1032,7 @@ def main(argv: list[str] | None = None) -> int:
         lock = threading.Lock()
         stop = threading.Event()
 
-        def one(i_argv):
-            i, a = i_argv
-            if stop.is_set():
-                return None
-            if args.budget_s and time.perf_counter() - t0 > args.budget_s:
-                stop.set()
-                return None
-            try:
-                r = run_case(i, a, fixtures, runs, args.timeout, args.rlimit_gb, args.max_rss_gb)
-            except Exception as e:  # the bench's own trouble starting the case: a result too
-                r = Result(i, a, group_of(a), None, 0.0, 0.0, False, "",
-                           [f"the bench could not run it ({type(e).__name__}: {e})"])
+        def record(r: Result) -> None:
             with lock:
                 results.append(r)
                 if args.json:
@@ -880,19 +1041,49 @@ def main(argv: list[str] | None = None) -> int:
                 if len(results) % 50 == 0 or not r.ok:
                     bad = sum(not x.ok for x in results)
                     print(f"  {len(results)} run, {bad} failed"
-                          + ("" if r.ok else f"  [{r.index}: {'; '.join(r.problems)}] {shlex.join(a)}"),
-                          flush=True)
+                          + ("" if r.ok else f"  [{r.index}: {'; '.join(r.problems)}] "
+                             f"{shlex.join(r.argv)}"), flush=True)
+
+        def out_of_time() -> bool:
+            if args.budget_s and time.perf_counter() - t0 > args.budget_s:
+                stop.set()
+            return stop.is_set()
+
+        def one(i_argv):
+            i, a = i_argv
+            if out_of_time():
+                return None
+            try:
+                r = run_case(i, a, fixtures, runs, args.timeout, args.rlimit_gb, args.max_rss_gb)
+            except Exception as e:  # the bench's own trouble starting the case: a result too
+                r = Result(i, a, group_of(a), None, 0.0, 0.0, False, "",
+                           [f"the bench could not run it ({type(e).__name__}: {e})"])
+            record(r)
             return r
 
-        with futures.ThreadPoolExecutor(args.workers) as pool:
-            list(pool.map(one, enumerate(cases)))
+        def again(r: Result) -> Result:
+            if args.mode == "fork":
+                return run_cases_forked([(r.index, r.argv)], fixtures, runs, args.timeout,
+                                        args.rlimit_gb, args.max_rss_gb)[0]
+            return run_case(r.index, r.argv, fixtures, runs, args.timeout, args.rlimit_gb,
+                            args.max_rss_gb)
+
+        args.parent_rss_mb = 0.0
+        if args.mode == "fork":
+            preload()
+            args.parent_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            run_cases_forked(list(enumerate(cases)), fixtures, runs, args.timeout, args.rlimit_gb,
+                             args.max_rss_gb, args.workers, on_result=record,
+                             should_stop=out_of_time)
+        else:
+            with futures.ThreadPoolExecutor(args.workers) as pool:
+                list(pool.map(one, enumerate(cases)))
         stopped = len(results) < len(cases)
         for r in [r for r in results if r.timed_out]:  # once more, alone
-            again = run_case(r.index, r.argv, fixtures, runs, args.timeout, args.rlimit_gb,
-                             args.max_rss_gb)
-            reruns[r.index] = again
-            if not again.timed_out:
-                results[results.index(r)] = again
+            second = again(r)
+            reruns[r.index] = second
+            if not second.timed_out:
+                results[results.index(r)] = second
         results.sort(key=lambda r: r.index)
         fuzz_wall = time.perf_counter() - t0
         write_md(Path(args.out), args, tables, lengths, results, args.cases, fuzz_wall, reruns, stopped)

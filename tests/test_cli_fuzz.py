@@ -102,3 +102,91 @@ def test_fuzz_cli(run_case, argv):
     rc, err, outside = run_case(argv)
     assert bench.check_stderr(rc, err) == [], (argv, rc, err)
     assert not outside, (argv, outside)
+
+
+_RSS_BOUND_GB = [1.0]
+
+
+def _fake_cli(argv: list[str]) -> int:
+    """A stand-in for the CLI, to see that the forked runner catches what it should."""
+    what = argv[0]
+    if what == "ok":
+        print("fine")
+        return 0
+    if what == "refuse":
+        print("flightrl: error: no such thing", file=sys.stderr)
+        return 2
+    if what == "raise":
+        raise RuntimeError("escaped")
+    if what == "exit3":
+        raise SystemExit(3)
+    if what == "grow":  # touched memory, 0.3 GB more than the RSS bound, under the AS limit
+        block = b"x" * int((_RSS_BOUND_GB[0] + 0.3) * (1 << 30))
+        return 0 if block else 2
+    if what == "huge":  # past the address-space limit: MemoryError in the child
+        block = b"x" * (16 << 30)
+        return 0 if block else 2
+    if what == "sleep":
+        import time
+        time.sleep(60)
+        return 0
+    if what == "escape":
+        Path("../../escaped.txt").write_text("x")
+        return 0
+    raise AssertionError(what)
+
+
+def test_forked_runner_bounds_and_checks_each_case(tmp_path):
+    fixtures = tmp_path / "fixtures"
+    fixtures.mkdir()
+    names = ["ok", "refuse", "raise", "exit3", "grow", "huge", "sleep", "escape"]
+    reported = []
+    _RSS_BOUND_GB[0] = _parent_rss_gb() + 0.2
+    results = bench.run_cases_forked(list(enumerate([[n] for n in names])), fixtures, tmp_path,
+                                     timeout=3, rlimit_gb=_RSS_BOUND_GB[0] + 3.5,
+                                     max_rss_gb=_RSS_BOUND_GB[0],
+                                     target=_fake_cli, on_result=reported.append)
+    by = {r.argv[0]: r for r in results}
+    assert sorted(by) == sorted(names)
+    assert by["ok"].ok and by["ok"].rc == 0
+    assert by["refuse"].ok and by["refuse"].rc == 2
+    assert by["raise"].rc == 1 and "traceback on stderr" in by["raise"].problems
+    assert "RuntimeError: escaped" in by["raise"].stderr
+    assert by["exit3"].problems == ["exit code 3"]
+    assert by["grow"].rc == 0 and any(p.startswith("peak RSS") for p in by["grow"].problems)
+    assert by["huge"].rc == 1 and "MemoryError" in by["huge"].stderr
+    assert by["sleep"].timed_out and by["sleep"].wall_s < 10
+    assert any(p.startswith("wrote outside its working directory: d1/escaped.txt")
+               for p in by["escape"].problems)
+    assert not any(tmp_path.glob("c*")), "case directories are removed"
+    assert reported == results
+
+
+def test_forked_child_runs_in_its_own_directories(tmp_path):
+    fixtures = tmp_path / "fixtures"
+    fixtures.mkdir()
+    def where(argv):
+        import tempfile
+        out_file = Path(os.environ["CHECK_OUT"])
+        out_file.write_text("\n".join([os.getcwd(), tempfile.gettempdir(), repr(sys.stdin.read()),
+                                       str(os.getsid(0) == os.getpid())]))
+        return 0
+
+    os.environ["CHECK_OUT"] = str(tmp_path / "where.txt")
+    try:
+        (r,) = bench.run_cases_forked([(7, ["where"])], fixtures, tmp_path / "runs", timeout=10,
+                                      rlimit_gb=4, max_rss_gb=4, target=where)
+    finally:
+        del os.environ["CHECK_OUT"]
+    cwd, tmp, stdin, own_session = (tmp_path / "where.txt").read_text().splitlines()
+    assert r.ok, r.problems
+    assert cwd == str(tmp_path / "runs" / "c00007" / "d1" / "d2" / "w")
+    assert tmp == str(tmp_path / "runs" / "c00007" / "tmp")
+    assert stdin == "''" and own_session == "True"
+
+
+def _parent_rss_gb() -> float:
+    """This process's resident memory now, GB (a forked child starts with it)."""
+    with open("/proc/self/status") as f:
+        kb = next(int(line.split()[1]) for line in f if line.startswith("VmRSS"))
+    return kb / (1 << 20)
