@@ -20,6 +20,7 @@ import math
 import os
 import random
 import re
+import shlex
 import shutil
 import signal
 import socket
@@ -791,6 +792,8 @@ BAD_CONFIGS = [
     ("[train]\nsteps = 0\n", "steps"),
     ("[train]\nsteps = 1.5\n", "train.steps"),
     ("[train]\nsteps = true\n", "train.steps"),
+    ("[train]\nsteps = 10000000001\n", "train.steps must be in 1..10,000,000,000 (MAX_STEPS)"),
+    ("[train]\nsteps = 1000000000000000000000000000000\n", "(MAX_STEPS), got 1,000,000"),
     ("[train]\nenvs = 0\n", "envs"),
     ("[train]\nseed = -1\n", "seed"),  # was: a worker traceback at the first reset
     ("[train]\nsave_buffer = \"yes\"\n", "train.save_buffer"),
@@ -1117,9 +1120,9 @@ UNKNOWN_NAMES = [  # (argv, the names the message must list)
     (["fly", "--aircraft", "blimp"], AIRCRAFT_NAMES),
     (["eval", "--controller", "pid", "--manoeuvre", "hover", "--aircraft", "blimp"], AIRCRAFT_NAMES),
     (["train", "--aircraft", "blimp"], AIRCRAFT_NAMES),
-    (["fly", "--manoeuvre", "loop"], list(MANOEUVRES)),
-    (["eval", "--controller", "pid", "--manoeuvre", "loop"], list(MANOEUVRES)),
-    (["train", "--manoeuvre", "loop"], list(MANOEUVRES)),
+    (["fly", "--manoeuvre", "outside-loop"], list(MANOEUVRES)),
+    (["eval", "--controller", "pid", "--manoeuvre", "outside-loop"], list(MANOEUVRES)),
+    (["train", "--manoeuvre", "outside-loop"], list(MANOEUVRES)),
     (["fly", "--manoeuvre", "circle:radiuss=3"], list(MANOEUVRES["circle"].params())),
     (["train", "--manoeuvre", "flip:n=3,axis=x,spin=2"], list(MANOEUVRES["flip"].params())),
     (["eval", "--controller", "pid", "--manoeuvre", "power-loop:r=3"],
@@ -1167,6 +1170,19 @@ BAD_OPTIONS = [  # (argv, words in the one error line)
     (["eval", "--controller", "pid", "--manoeuvre", "flip:flip_time=1e-300"],
      "these parameters give no finite reference"),
     (["fly", "--manoeuvre", "circle:radius=1e308"], "these parameters give no finite reference"),
+    # was: "action must be finite, got [nan, nan, nan, nan]" (the state overflowed), no --init
+    (EVAL + ["--init", "pos=1e308"],
+     "--init: init.pos must be a bound >= 0 and <= 1e+06 (INIT_LIMIT), got 1e+308"),
+    (EVAL + ["--init", "att=15,vel=1e7"], "--init: init.vel must be a bound >= 0 and <= 1e+06"),
+    (EVAL + ["--init", "rates=1e300"], "--init: init.rates must be a bound >= 0 and <= 1e+06"),
+    # an empty selection: "" ran the whole suite, "," said "--only  matches no suite entry"
+    (["eval", "--controller", "pid", "--suite", "standard", "--only", ""],
+     "--only '' names no suite id; give id prefixes, e.g. --only Q0,Q2"),
+    (["eval", "--controller", "pid", "--suite", "standard", "--only", ","],
+     "--only ',' names no suite id"),
+    (["eval", "--controller", "pid", "--suite", "standard", "--only", " , "],
+     "--only ' , ' names no suite id"),
+    (EVAL + ["--only", ""], "--only needs --suite"),
 ]
 
 
@@ -1181,6 +1197,47 @@ def test_out_of_range_options_are_one_line_exit_2(tmp_path, cli, one_error_line,
     assert rc == 2 and words in line, line
     assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], caught
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("steps", ["10000000001", "1" + "0" * 30])
+def test_train_steps_has_an_upper_bound_checked_first(tmp_path, monkeypatch, no_training, cli,
+                                                      one_error_line, steps):
+    """--steps had no upper bound: 10^30 was accepted and trained until stopped."""
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = cli(["train", "--steps", steps, "--run", "big", "--no-progress"])
+    line = one_error_line(err)
+    assert rc == 2 and line == ("flightrl: error: --steps must be an integer from 1 to "
+                                f"10,000,000,000 (MAX_STEPS), got {int(steps):,}"), line
+    assert not (tmp_path / "logs").exists()
+
+
+CLOSED_PIPE = r'''
+import subprocess, sys
+proc = subprocess.Popen([sys.executable, "-m", "flightrl.cli", *sys.argv[1:]],
+                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+proc.stdout.close()  # the reader is gone before the command writes a byte
+err = proc.stderr.read()
+print(proc.wait(), repr(err.decode()))
+'''
+
+
+@pytest.mark.parametrize("argv", [["manoeuvres"], ["aircraft"]])
+def test_a_closed_stdout_pipe_ends_quietly_like_a_unix_filter(tmp_path, argv):
+    """`flightrl manoeuvres | head -1` printed "flightrl: error: [Errno 32] Broken pipe" and
+    exited 2 when head had gone before the output was written. Now: nothing on stderr and exit
+    code 141 (128 + SIGPIPE), as cat or grep give in a pipeline whose reader has gone."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", CLOSED_PIPE, *argv], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["141", "''"], proc.stdout
+    # the pipeline itself: head prints the first line, nothing else reaches the terminal
+    full = subprocess.run([sys.executable, "-m", "flightrl.cli", *argv], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path, env=env).stdout
+    piped = subprocess.run(f"{shlex.quote(sys.executable)} -m flightrl.cli {argv[0]} | head -1",
+                           shell=True, capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                           env=env)
+    assert piped.stdout == full.splitlines(keepends=True)[0] and piped.stderr == ""
 
 
 HUGE_EPISODES = r'''

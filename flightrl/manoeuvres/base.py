@@ -64,6 +64,12 @@ class Reference:
         without named phases)."""
         return []
 
+    def events(self) -> list[tuple[float, str, float]]:
+        """Property writes the env applies as the reference is flown: (t, property, value) with
+        t in s on the reference's clock, the JSBSim property name and its value, in time order
+        (e.g. the engine cut of an autorotation). Empty here."""
+        return []
+
 
 def inverted_crossings(ref: Reference, t0: float, t1: float, n: int = 2001) -> list[tuple[float, bool]]:
     """Times in s in [t0, t1] when the reference's body z axis crosses the horizontal, and

@@ -44,6 +44,8 @@ class Param:
         """Human-readable valid values, e.g. 'a number > 0' or 'one of fixed, tangent'."""
         if self.choices:
             return "one of " + ", ".join(self.choices)
+        if self.kind is str:
+            return "a text"
         kind = "an integer" if self.kind is int else "a number"
         low = None if self.low is None else format_value(self.low)
         high = None if self.high is None else format_value(self.high)
@@ -59,6 +61,11 @@ class Param:
     def coerce(self, owner: str, name: str, value: Any) -> Value:
         """Convert `value` (a spec string or a Python value) to this parameter's type, or raise."""
         where = f"{owner}: {name}={value!r}"
+        if self.kind is str and not self.choices:  # free text, checked by the manoeuvre
+            text = str(value).strip()
+            if not text:
+                raise ValueError(f"{where} is empty; expected {self.range_text()}")
+            return text
         if self.kind is str:
             text = str(value).strip().lower()
             if text not in self.choices:

@@ -1,7 +1,7 @@
 """Manoeuvre names and spec strings: `make("figure-eight:amplitude=2,period=8")`.
 
 Spec grammar: `name[:key=value[,key=value...]]`, or a path ending in `.csv` (loaded with
-`load_csv`). Names are case-insensitive and `_` may stand for `-`.
+`load_csv`) or `.toml` (an airshow program, `sequence.load_program`). Names are case-insensitive and `_` may stand for `-`.
 """
 
 from __future__ import annotations
@@ -9,7 +9,9 @@ from __future__ import annotations
 import difflib
 import os
 
+from flightrl.manoeuvres.aerobatics import Hurricane, Loop, TicToc
 from flightrl.manoeuvres.attitude import Flip, InvertedHover, Pirouette, Roll
+from flightrl.manoeuvres.autorotation import Autorotation
 from flightrl.manoeuvres.base import Reference
 from flightrl.manoeuvres.csvref import load_csv
 from flightrl.manoeuvres.hq import Vertical
@@ -25,6 +27,7 @@ from flightrl.manoeuvres.paths import (
     TailInFunnel,
 )
 from flightrl.manoeuvres.randomized import RandomCurve, RandomReferences
+from flightrl.manoeuvres.sequence import Airshow, load_program
 from flightrl.manoeuvres.setpoints import Hover, Step
 
 MANOEUVRES: dict[str, type[Manoeuvre]] = {
@@ -44,11 +47,17 @@ MANOEUVRES: dict[str, type[Manoeuvre]] = {
         TailInFunnel,
         Pirouette,
         InvertedHover,
+        TicToc,
+        Loop,
+        Hurricane,
+        Autorotation,
+        Airshow,
         Vertical,
         RandomCurve,
         RandomReferences,
     )
 }
+Airshow.library = MANOEUVRES
 
 
 def parse_spec(spec: str) -> tuple[type[Manoeuvre], dict[str, str]]:
@@ -68,9 +77,13 @@ def parse_spec(spec: str) -> tuple[type[Manoeuvre], dict[str, str]]:
 
 
 def make(spec: str | os.PathLike | Reference) -> Reference:
-    """A `Reference` from a spec string, a .csv path, or an existing Reference (returned as is)."""
+    """A `Reference` from a spec string, a .csv or .toml path, or an existing Reference
+    (returned as is)."""
     if isinstance(spec, Reference):
         return spec
+    text = os.fspath(spec) if isinstance(spec, os.PathLike) else spec
+    if isinstance(text, str) and text.strip().lower().endswith(".toml"):
+        return load_program(text.strip())
     if isinstance(spec, os.PathLike) or str(spec).strip().lower().endswith(".csv"):
         return load_csv(os.fspath(spec) if isinstance(spec, os.PathLike) else str(spec).strip())
     if not isinstance(spec, str):
@@ -91,4 +104,6 @@ def describe() -> str:
     lines.append(
         "csv              A trajectory file: t,x,y,z [,yaw] [,qw,qx,qy,qz] [,vx,vy,vz] [,p,q,r]"
     )
+    lines.append("toml             An airshow file: gap = S and [[piece]] tables (name = ..., "
+                 "parameters)")
     return "\n".join(lines)
