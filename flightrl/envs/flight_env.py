@@ -49,6 +49,11 @@ inertia, per-motor thrust and time constant, actuation latency (whole agent step
 noise, drawn at every reset; the observation is computed from `measured_state`, the reward and
 the crash checks from the true state, and the hover command stays the nominal one.
 
+Reference events (`Reference.events()`, e.g. an autorotation's engine cut): each (t, property,
+value) is written to the JSBSim property before the physics of the first agent step at or after
+t on the reference's clock (t + lead_in_s on the episode's); `reset` writes the values they had
+back first. A property the aircraft lacks is a ValueError when the env is made.
+
 Episode end: `terminated` only for a crash (`info["termination"]`: nan, ground contact, extreme
 body rate, extreme speed, or position error beyond `max_pos_error`); `truncated` only when the
 time limit or the reference ends. Never both.
@@ -302,6 +307,8 @@ class FlightEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-bound, bound, (n_obs,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.n_act,), np.float32)
         self._ref = self._tabulate_reference()
+        self._event_saved: dict[str, tuple[object, float]] = {}  # property: (node, value before)
+        self._load_events()
         if self._source is None:  # a ReferenceDistribution: each drawn reference, at reset
             self._check_above_ground()
         low, high = np.asarray(a.control_low), np.asarray(a.control_high)
@@ -409,6 +416,8 @@ class FlightEnv(gym.Env):
             self.reference = self._source.draw(rng)
             self._ref = self._tabulate_reference()
             self._check_above_ground()
+            self._load_events()
+        self._restore_events()
         ref = self._ref
         k = 0
         if self.config.random_start > 0.0:
@@ -429,6 +438,8 @@ class FlightEnv(gym.Env):
         self.state = self.spec_aircraft.reset(self.sim, ic, {**hover_controls, **physics})  # rotor spin-up
         self.measured_state = self._noise.measure(self.state) if self._noise else self.state
         self.step_index = k
+        self._event_next = 0
+        self._apply_events()
         self._prev = [0.0] * self.n_act
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
         self._apply_wind()
@@ -449,6 +460,8 @@ class FlightEnv(gym.Env):
         hover, up, down = self._hover_list, self._span_up, self._span_down
         for node, ai, h, su, sd in zip(self._control_nodes, applied, hover, up, down, strict=True):
             node.set_double_value(h + ai * (su if ai >= 0.0 else sd))
+        if self._event_next < len(self._events):
+            self._apply_events()
         self.sim.step(self.substeps)
         self.step_index += 1
         self._apply_wind()
@@ -484,6 +497,35 @@ class FlightEnv(gym.Env):
         return obs, float(reward), terminated, truncated, info
 
     # --------------------------------------------------------------------------- helpers
+    def _load_events(self) -> None:
+        """The reference's events as (agent step, property, node, value), in time order."""
+        out = []
+        for t, prop, value in self.reference.events():
+            try:
+                node = self.sim.node(prop)
+            except KeyError:
+                raise ValueError(f"the reference {self.reference.spec} sets the property {prop!r}, "
+                                 f"which aircraft {self.spec_aircraft.name} does not have") from None
+            step = max(0, math.ceil((t + self.config.lead_in_s) / self.dt - 1e-9))
+            out.append((step, prop, node, float(value)))
+        self._events = sorted(out, key=lambda e: e[0])
+        self._event_next = len(self._events)  # none due before a reset
+
+    def _apply_events(self) -> None:
+        """Write the events due by the current agent step (keeping each property's old value)."""
+        while self._event_next < len(self._events) and (
+                self._events[self._event_next][0] <= self.step_index):
+            _, prop, node, value = self._events[self._event_next]
+            self._event_saved.setdefault(prop, (node, node.get_double_value()))
+            node.set_double_value(value)
+            self._event_next += 1
+
+    def _restore_events(self) -> None:
+        """Write back the values the last episode's events changed."""
+        for node, value in self._event_saved.values():
+            node.set_double_value(value)
+        self._event_saved.clear()
+
     def _check_action(self, action) -> list[float]:
         """Validated, clipped action as a list of floats (the fast path avoids numpy calls)."""
         if type(action) is not np.ndarray or action.dtype.kind != "f":
