@@ -63,6 +63,28 @@ max_tilt_deg of world down (tilt from inverted = arccos(-z_b . e_z)).
 - ``success``: not crashed, the track covers [t_start, t_end], every sample in it is upside down
   and inverted_pos_rmse_m <= rmse. (An upright hover near the point is not a success.)
 
+kind = "aerobatic" (a helicopter piece: tic-toc, loop, hurricane, funnels; opts t_start, t_end:
+the piece between its hovers in s, required; after, radius, max_alt_loss, max_upside_down_s):
+- ``alt_loss_m`` [m]: z(t_start) - min z over [t_start, t_end] (>= 0): height lost below the entry.
+- ``end_dist_m`` [m], ``end_att_deg`` [deg]: position and attitude error from the reference at
+  t_end + after (default 0.5 s); NaN if the track ends before.
+- ``upside_down_s`` [s], ``ref_upside_down_s`` [s]: time in [t_start, t_end] with the body z axis
+  below the horizontal, flown and in the reference.
+- ``success``: not crashed, pos_mean_m < success_threshold, end_dist_m <= radius (default 1 m),
+  alt_loss_m <= max_alt_loss (default 2 m) and, when given, upside_down_s <= max_upside_down_s.
+
+kind = "autorotation" (opts t_cut: the engine cut in s, required; min_rpm (rpm, required),
+max_touchdown_speed (default 1 m/s), max_touchdown_tilt_deg (default 20)). The touchdown is the
+env's ground contact, which ends the episode (the crash height, just above the skids).
+- ``touchdown_speed_mps`` [m/s]: |vertical speed| at the touchdown (NaN without one).
+- ``touchdown_h_speed_mps`` [m/s]: horizontal speed there. ``touchdown_tilt_deg`` [deg]: tilt
+  of the body z axis from world up there.
+- ``rpm_min`` [rpm]: lowest main-rotor speed from t_cut to the end. ``descent_rate_mps`` [m/s]:
+  the fastest sink rate after t_cut.
+- ``success``: a touchdown with touchdown_speed_mps <= max_touchdown_speed, the tilt <=
+  max_touchdown_tilt_deg and rpm_min >= min_rpm. ``crashed`` is 0 for a touchdown within the
+  speed and tilt bounds (the ground contact is the landing), 1 for any other end by a crash.
+
 Common opts: success_threshold (m), max_horizontal_m, max_vertical_m (m, default None: no bound), window (t0, t1) in s (every metric is computed on that part
 of the track only), event_t (s), recovery_band (m), sat_level (default 0.999).
 
@@ -74,6 +96,7 @@ where ci95 is the half-width of the 95 % t-interval of the mean (NaN for n < 2),
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 
@@ -82,7 +105,7 @@ import numpy as np
 from flightrl.flightlog import FlightLog
 from flightrl.frames import geodesic_angle, quat_to_euler, quat_to_rotmat, tilt_angle
 
-KINDS = ("tracking", "step", "flip", "inverted")
+KINDS = ("tracking", "step", "flip", "inverted", "aerobatic", "autorotation")
 HIGHER_IS_BETTER = frozenset({"success"})
 
 _COMMON_OPTS = {"success_threshold": 0.6, "window": None, "event_t": None, "recovery_band": 0.2,
@@ -93,6 +116,10 @@ _KIND_OPTS = {
     "flip": {"t_start": None, "t_end": None, "after": 0.5, "radius": 0.5, "max_alt_loss": 1.0,
              "hover_point": None},
     "inverted": {"t_start": None, "t_end": None, "max_tilt_deg": 30.0, "rmse": 0.5},
+    "aerobatic": {"t_start": None, "t_end": None, "after": 0.5, "radius": 1.0, "max_alt_loss": 2.0,
+                  "max_upside_down_s": None},
+    "autorotation": {"t_cut": None, "min_rpm": None, "max_touchdown_speed": 1.0,
+                     "max_touchdown_tilt_deg": 20.0},
 }
 _AXES = ("x", "y", "z", "yaw")
 
@@ -102,7 +129,8 @@ class Track:
     """One episode's logged arrays, N samples at a fixed rate; ENU/FLU, SI units.
 
     t (N,) s; pos, ref_pos (N, 3) m; vel, ref_vel (N, 3) m/s; quat, ref_quat (N, 4) (w, x, y, z)
-    body -> world; rates, ref_rates (N, 3) rad/s body FLU; action (N, A); hover_action (A,);
+    body -> world; rates, ref_rates (N, 3) rad/s body FLU; rotor_rpm (N, R) rpm (helicopters);
+    action (N, A); hover_action (A,);
     action_low / action_high: bounds, scalars or (A,); crashed: the env's flag; reason: the
     termination reason.
     """
@@ -116,6 +144,7 @@ class Track:
     ref_quat: np.ndarray | None = None
     rates: np.ndarray | None = None
     ref_rates: np.ndarray | None = None
+    rotor_rpm: np.ndarray | None = None
     action: np.ndarray | None = None
     hover_action: np.ndarray | None = None
     action_low: float | np.ndarray = -1.0
@@ -146,6 +175,8 @@ class Track:
             if a.ndim != 2 or a.shape[0] != n:
                 raise ValueError(f"Track.action has shape {a.shape}, expected ({n}, A)")
             self.action = a
+        if self.rotor_rpm is not None:
+            self.rotor_rpm = np.asarray(self.rotor_rpm, dtype=float).reshape(n, -1)
         if self.hover_action is not None:
             self.hover_action = np.atleast_1d(np.asarray(self.hover_action, dtype=float))
         self.action_low = np.asarray(self.action_low, dtype=float)
@@ -159,7 +190,7 @@ class Track:
     def select(self, mask: np.ndarray | slice) -> Track:
         """A copy holding only the samples in `mask` (bounds and flags kept)."""
         kw = {f.name: getattr(self, f.name) for f in fields(self)}
-        for name in ("t", *self._WIDTH, "action"):
+        for name in ("t", *self._WIDTH, "action", "rotor_rpm"):
             if kw[name] is not None:
                 kw[name] = kw[name][mask]
         return Track(**kw)
@@ -177,7 +208,7 @@ def track(log: FlightLog, lead_in_s: float = 0.0) -> Track:
     tr = Track(
         t=log.t, pos=log.pos, ref_pos=log.ref_pos, vel=log.vel, ref_vel=log.ref_vel,
         quat=log.quat, ref_quat=log.ref_quat, rates=log.rates, ref_rates=log.ref_rates,
-        action=log.action, hover_action=np.zeros(log.action.shape[1]),
+        rotor_rpm=log.rotor_rpm, action=log.action, hover_action=np.zeros(log.action.shape[1]),
         crashed=bool(log.terminated), reason=log.reason,
     )
     if lead_in_s > 0:
@@ -381,10 +412,73 @@ def _inverted(tr: Track, o: dict) -> dict[str, float]:
     }
 
 
+def _upside_down_s(t: np.ndarray, quat: np.ndarray, win: np.ndarray, dt: float) -> float:
+    """Time in s of the window's samples with the body z axis below the horizontal."""
+    return float(np.sum(quat_to_rotmat(quat[win])[:, 2, 2] < 0.0)) * dt if win.any() else 0.0
+
+
+def _aerobatic(tr: Track, o: dict, pos_mean: float) -> dict[str, float]:
+    t0, t1 = o["t_start"], o["t_end"]
+    if t0 is None or t1 is None or not t1 > t0:
+        raise ValueError(f"kind='aerobatic' needs opts t_start < t_end (s), got t_start={t0}, "
+                         f"t_end={t1}")
+    t = tr.t
+    if not t[0] <= t0 <= t[-1]:
+        raise ValueError(f"t_start={t0} s is outside the track [{t[0]}, {t[-1]}] s")
+    win = (t >= t0) & (t <= t1)
+    z0 = float(np.interp(t0, t, tr.pos[:, 2]))
+    m = {"alt_loss_m": z0 - (min(z0, float(tr.pos[win, 2].min())) if win.any() else z0)}
+    tc = t1 + o["after"]
+    m["end_dist_m"] = m["end_att_deg"] = float("nan")
+    if tc <= t[-1]:
+        k = int(np.searchsorted(t, tc))
+        m["end_dist_m"] = float(np.linalg.norm(tr.pos[k] - tr.ref_pos[k]))
+        if tr.quat is not None and tr.ref_quat is not None:
+            m["end_att_deg"] = float(np.degrees(geodesic_angle(tr.quat[k], tr.ref_quat[k])))
+    dt = float(t[-1] - t[0]) / (len(t) - 1) if len(t) > 1 else 0.0
+    if tr.quat is not None:
+        m["upside_down_s"] = _upside_down_s(t, tr.quat, win, dt)
+    if tr.ref_quat is not None:
+        m["ref_upside_down_s"] = _upside_down_s(t, tr.ref_quat, win, dt)
+    limit = o["max_upside_down_s"]
+    m["success"] = float(
+        not tr.crashed and pos_mean < o["success_threshold"]
+        and m["end_dist_m"] <= o["radius"] and m["alt_loss_m"] <= o["max_alt_loss"]
+        and (limit is None or m.get("upside_down_s", math.inf) <= limit))
+    return m
+
+
+def _autorotation(tr: Track, o: dict) -> dict[str, float]:
+    if o["t_cut"] is None or o["min_rpm"] is None:
+        raise ValueError("kind='autorotation' needs opts t_cut (s) and min_rpm (rpm)")
+    t = tr.t
+    after = t >= o["t_cut"]
+    down = tr.crashed and tr.reason == "ground contact"
+    m: dict[str, float] = {"touchdown_speed_mps": float("nan"),
+                           "touchdown_h_speed_mps": float("nan"),
+                           "touchdown_tilt_deg": float("nan")}
+    if down:
+        m["touchdown_speed_mps"] = abs(float(tr.vel[-1, 2])) if tr.vel is not None else math.nan
+        m["touchdown_h_speed_mps"] = (float(np.linalg.norm(tr.vel[-1, :2]))
+                                      if tr.vel is not None else math.nan)
+        if tr.quat is not None:
+            up = float(quat_to_rotmat(tr.quat[-1:])[0, 2, 2])
+            m["touchdown_tilt_deg"] = float(np.degrees(np.arccos(np.clip(up, -1.0, 1.0))))
+    rpm = tr.rotor_rpm[after, 0] if tr.rotor_rpm is not None and after.any() else np.array([])
+    m["rpm_min"] = float(rpm.min()) if rpm.size else float("nan")
+    if tr.vel is not None and after.any():
+        m["descent_rate_mps"] = max(0.0, -float(tr.vel[after, 2].min()))
+    landed = bool(down and m["touchdown_speed_mps"] <= o["max_touchdown_speed"]
+                  and m["touchdown_tilt_deg"] <= o["max_touchdown_tilt_deg"])
+    m["crashed"] = float(tr.crashed and not landed)
+    m["success"] = float(landed and m["rpm_min"] >= o["min_rpm"])
+    return m
+
+
 def episode_metrics(track: Track, kind: str = "tracking", **opts) -> dict[str, float | str]:
     """Metrics of one episode; keys and units are listed in the module docstring.
 
-    kind: "tracking", "step", "flip" or "inverted"; opts as documented there. Unknown kinds or options
+    kind: one of `KINDS`; opts as documented there. Unknown kinds or options
     raise ValueError listing the valid ones.
     """
     o = _check_opts(kind, opts)
@@ -406,6 +500,10 @@ def episode_metrics(track: Track, kind: str = "tracking", **opts) -> dict[str, f
         m.update(_flip(tr, o))
     elif kind == "inverted":
         m.update(_inverted(tr, o))
+    elif kind == "aerobatic":
+        m.update(_aerobatic(tr, o, float(m["pos_mean_m"])))
+    elif kind == "autorotation":
+        m.update(_autorotation(tr, o))
     return m
 
 

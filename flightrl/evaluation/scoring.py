@@ -14,15 +14,29 @@ import numpy as np
 
 from flightrl.evaluation.metrics import episode_metrics, track
 from flightrl.flightlog import FlightLog
-from flightrl.manoeuvres import Flip, InvertedHover, Reference, Step
+from flightrl.manoeuvres import (
+    Autorotation,
+    Flip,
+    Hurricane,
+    InvertedHover,
+    Loop,
+    Reference,
+    Step,
+    TicToc,
+)
 from flightrl.sim.wind import make_wind
 
 
 def kind_of(ref: Reference) -> str:
     """Metric kind of a reference: "step", "flip" (flips and rolls), "inverted" (inverted
-    hover: success needs the hold flown upside down) or "tracking"."""
+    hover: success needs the hold flown upside down), "aerobatic" (tic-toc, loop, hurricane),
+    "autorotation" or "tracking"."""
     if isinstance(ref, Flip):
         return "flip"
+    if isinstance(ref, TicToc | Loop | Hurricane):
+        return "aerobatic"
+    if isinstance(ref, Autorotation):
+        return "autorotation"
     if isinstance(ref, InvertedHover):
         return "inverted"
     if isinstance(ref, Step):
@@ -49,6 +63,13 @@ def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
     elif kind == "inverted" and isinstance(ref, InvertedHover):
         t_in = lead_in_s + float(ref.hold) + float(ref.roll_time)  # rolled over: the hold starts
         o.update(t_start=t_in, t_end=t_in + float(ref.inverted_time))
+    elif kind == "aerobatic":  # the piece between its hovers
+        t0, t1 = (ref.window() if hasattr(ref, "window")
+                  else (float(getattr(ref, "hold", 0.0)),
+                        ref.duration - float(getattr(ref, "hold", 0.0))))
+        o.update(t_start=lead_in_s + t0, t_end=lead_in_s + t1)
+    elif kind == "autorotation" and isinstance(ref, Autorotation):
+        o.update(t_cut=lead_in_s + float(ref.hold))
     events = make_wind(wind).events
     if events and events[0].t_start < lead_in_s + ref.duration:
         o["event_t"] = float(events[0].t_start)  # the env applies wind on the episode clock

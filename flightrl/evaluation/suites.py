@@ -1,9 +1,10 @@
 """The evaluation suites: tables of references (with their wind and success rules) as data.
 
-`STANDARD_SUITE` (Q0-Q8, quadrotor), `RC_HELI_SUITE` (H0-H5, rc-heli), `AH1S_SUITE` (A0-A4,
-ADS-33-style hover tasks, ah1s) and `ROBUSTNESS_SUITE` (RH, RF, RX: hover, figure-eight and flip
+`STANDARD_SUITE` (Q0-Q8, quadrotor), `RC_HELI_SUITE` (H0-H5, rc-heli), `AIRSHOW_SUITE` (AS0-AS9,
+the helicopter airshow and its pieces, rc-heli), `AH1S_SUITE` (A0-A4, ADS-33-style hover tasks,
+ah1s) and `ROBUSTNESS_SUITE` (RH, RF, RX: hover, figure-eight and flip
 under mass, motor, latency and sensor perturbations, quadrotor) are lists of `SuiteEntry`;
-`SUITES` names them ("standard", "rc-heli", "ah1s", "robustness") and `SUITE_AIRCRAFT` gives
+`SUITES` names them ("standard", "rc-heli", "airshow", "ah1s", "robustness") and `SUITE_AIRCRAFT` gives
 each one's default aircraft. A suite is easy to
 extend: add an entry, or pass your own list to `flightrl.evaluation.runner.run_suite`.
 `position_defined` marks the references defined by a position (all but the in-place flips,
@@ -17,6 +18,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+from flightrl.sim.aircraft import RC_HELI
 
 
 @dataclass(frozen=True)
@@ -113,6 +116,56 @@ RC_HELI_SUITE: list[SuiteEntry] = [
                options={"max_tilt_deg": 30.0, "rmse": 0.5}, position_defined=False),
 ]
 
+# The helicopter airshow on rc-heli (AS0-AS9): the whole show, then each piece alone with its own
+# success rule. "Height lost" is below the piece's entry height; "upside down" is the body z axis
+# below the horizontal; the end state is 0.5 s after the piece (before its exit hover ends).
+_PIECE = {"radius": 1.0, "max_alt_loss": 2.0}  # end within 1 m of the reference, < 2 m lost
+_UPRIGHT = {**_PIECE, "max_upside_down_s": 0.0}  # ... and never upside down
+_SHOW = ("flip:flip_time=1+roll:flip_time=1+tic-toc+loop:speed=8;radius=5"
+         "+tail-in-funnel:radius=5;speed=5.3;laps=2+hurricane:radius=5;speed=10;laps=2"
+         "+inverted-hover:inverted_time=5;roll_time=1.5")
+AIRSHOW_SUITE: list[SuiteEntry] = [
+    # The whole show, the pieces 1 s of hover apart: a complete show is no crash and a mean
+    # error under 1 m over its ~75 s (the pieces' own rules are AS1-AS9).
+    SuiteEntry("AS0", f"airshow:program={_SHOW},gap=1", "airshow: 7 pieces",
+               options={"success_threshold": 1.0}, headline=("pos_max_m", "att_rms_deg")),
+    # Flip and roll, one turn in 1 s: the rc-heli bar (end within 1 m, < 2 m of height lost).
+    SuiteEntry("AS1", "flip:n=1,flip_time=1", "flip, 1 s", options=_HELI_FLIP,
+               position_defined=False),
+    SuiteEntry("AS2", "roll:n=1,flip_time=1", "roll, 1 s", options=_HELI_FLIP,
+               position_defined=False),
+    # Tic-toc, 4 rocks of +-30 deg about 90 deg nose-up, 1 s each: attitude-defined with the point
+    # held; end within 1 m, < 2 m lost (its reference is upside down at the far rocks: reported).
+    SuiteEntry("AS3", "tic-toc:amplitude=30,period=1,count=4", "tic-toc 4 x +-30 deg",
+               kind="aerobatic", options=_PIECE, position_defined=False,
+               headline=("alt_loss_m", "end_dist_m", "upside_down_s")),
+    # Loop at 8 m/s, r 5 m: mean error < 1 m, end within 1 m, < 2 m below the entry height.
+    SuiteEntry("AS4", "loop:speed=8,radius=5", "loop 8 m/s, r 5 m", kind="aerobatic",
+               options={**_PIECE, "success_threshold": 1.0},
+               headline=("alt_loss_m", "end_dist_m", "upside_down_s")),
+    # Funnels, 4 laps r 5 m at 5.3 m/s (as H2b, H3): mean error < 0.6 m, never upside down.
+    SuiteEntry("AS5", "nose-in-funnel:radius=5,speed=5.3,laps=4", "nose-in funnel r 5 m",
+               kind="aerobatic", options=_UPRIGHT, headline=("alt_loss_m", "end_dist_m")),
+    SuiteEntry("AS6", "tail-in-funnel:radius=5,speed=5.3,laps=4", "tail-in funnel r 5 m",
+               kind="aerobatic", options=_UPRIGHT, headline=("alt_loss_m", "end_dist_m")),
+    # Hurricane, 3 laps r 5 m tail-first at 10 m/s (bank ~64 deg): mean error < 1 m, never
+    # upside down, end within 1 m, < 2 m lost.
+    SuiteEntry("AS7", "hurricane:radius=5,speed=10,laps=3", "hurricane r 5 m, 10 m/s",
+               kind="aerobatic", options={**_UPRIGHT, "success_threshold": 1.0},
+               headline=("alt_loss_m", "end_dist_m", "tilt_rms_deg")),
+    # Inverted hover 15 s: H5's rule (upside down within 30 deg throughout, RMSE <= 0.5 m).
+    SuiteEntry("AS8", "inverted-hover:inverted_time=15,roll_time=1.5", "inverted hover 15 s",
+               options={"max_tilt_deg": 30.0, "rmse": 0.5}, position_defined=False),
+    # Autorotation from 25 m (the start point 25 m up): engine cut after 1 s, 7 m/s descent,
+    # flare from 5 m; success: touchdown (ground contact) at < 1 m/s vertical, within 20 deg of
+    # upright, rotor above rc-heli's minimum (RC_HELI.min_rpm, 1080 rpm) from the cut on.
+    SuiteEntry("AS9", "autorotation:height=25,descent=7,flare=5", "autorotation from 25 m",
+               options={"min_rpm": RC_HELI.min_rpm, "max_touchdown_speed": 1.0,
+                        "max_touchdown_tilt_deg": 20.0},
+               headline=("touchdown_speed_mps", "rpm_min", "touchdown_tilt_deg"),
+               env={"origin_agl": 25.0}),
+]
+
 # Full-size helicopter (ah1s): hover mission-task elements after ADS-33E-PRF (desired performance,
 # good visual environment), in SI with the feet noted. The bounds are on the error from the
 # time-parameterised reference, which is stricter than the MTE's bounds on the flown path.
@@ -199,16 +252,19 @@ ROBUSTNESS_SUITE: list[SuiteEntry] = [
 ]
 
 SUITES: dict[str, list[SuiteEntry]] = {"standard": STANDARD_SUITE, "rc-heli": RC_HELI_SUITE,
-                                       "ah1s": AH1S_SUITE, "robustness": ROBUSTNESS_SUITE}
+                                       "airshow": AIRSHOW_SUITE, "ah1s": AH1S_SUITE,
+                                       "robustness": ROBUSTNESS_SUITE}
 # The aircraft `flightrl eval --suite NAME` flies when --aircraft is not given.
-SUITE_AIRCRAFT: dict[str, str] = {"standard": "quadrotor", "rc-heli": "rc-heli", "ah1s": "ah1s",
-                                  "robustness": "quadrotor"}
+SUITE_AIRCRAFT: dict[str, str] = {"standard": "quadrotor", "rc-heli": "rc-heli",
+                                  "airshow": "rc-heli", "ah1s": "ah1s", "robustness": "quadrotor"}
 
 DEFAULT_HEADLINE: dict[str, tuple[str, ...]] = {
     "tracking": ("vel_rmse_mps",),
     "step": ("step_rise_s", "step_overshoot_pct", "step_settle_s", "step_sse"),
     "flip": ("flip_alt_loss_m", "flip_end_dist_m", "flip_peak_rate_radps"),
     "inverted": ("inverted_s", "inverted_tilt_max_deg", "inverted_pos_rmse_m"),
+    "aerobatic": ("alt_loss_m", "end_dist_m", "upside_down_s"),
+    "autorotation": ("touchdown_speed_mps", "rpm_min", "touchdown_tilt_deg"),
 }
 
 

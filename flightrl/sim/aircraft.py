@@ -44,6 +44,8 @@ class AircraftSpec:
     rpm_props: tuple[str, ...] = ()
     rotor_obs: bool = False  # put rotor speed / nominal_rpm - 1 in the observation (helicopters)
     nominal_rpm: float = 0.0
+    # rpm: the lowest main-rotor speed the model is trusted at (autorotation bound; 0 = none)
+    min_rpm: float = 0.0
     max_rate: float = 60.0
     max_speed: float = 40.0
     min_agl: float = 0.1
@@ -302,6 +304,7 @@ RC_HELI = HelicopterSpec(
     rpm_props=("propulsion/engine[0]/rotor-rpm",),
     rotor_obs=True,
     nominal_rpm=1800.0,
+    min_rpm=1080.0,  # 60 % of nominal: see aircraft/rc-heli/README.md
     max_rate=40.0,
     max_speed=40.0,
     min_agl=0.25,
