@@ -67,15 +67,17 @@ def time_to_bar(run: Path, rmse: float, t0: float | None = None) -> dict:
     return {"run": run.name, "reached": False, "curve": curve, "final": evals[-1] if evals else None}
 
 
-def run_flightrl(seed: int, rmse: float, budget: float, full: bool, logdir: Path) -> dict:
-    name = f"ttb-seed{seed}"  # under ./logs of the repository root
+def run_flightrl(seed: int, rmse: float, budget: float, full: bool, logdir: Path,
+                 config: Path | None = None) -> dict:
+    tag = f"ttb-{config.stem}" if config else "ttb"
+    name = f"{tag}-seed{seed}"  # under ./logs of the repository root
     run = logdir / name
     if run.exists():
         import shutil
 
         shutil.rmtree(run)
     cmd = [sys.executable, "-m", "flightrl.cli", "train", "--seed", str(seed), "--run", name,
-           "--no-progress"]
+           "--no-progress"] + (["--config", str(config.resolve())] if config else [])
     t0 = time.time()
     proc = subprocess.Popen(cmd, cwd=logdir.parent, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -223,14 +225,16 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="run each flightrl seed to its end")
     ap.add_argument("--runs", nargs="*", type=Path, help="only read these existing run dirs")
     ap.add_argument("--out", type=Path, default=OUT_DIR / "time_to_bar.md")
+    ap.add_argument("--config", type=Path, help="train this config instead of the embedded default")
+    ap.add_argument("--first-seed", type=int, default=0, help="flightrl seeds start here")
     args = ap.parse_args()
     if args.runs:
         print(table([time_to_bar(r, args.rmse) for r in args.runs], [], args))
         return
     logdir = ROOT / "logs"
     results = []
-    for s in range(args.seeds):
-        r = run_flightrl(s, args.rmse, args.budget, args.full, logdir)
+    for s in range(args.first_seed, args.first_seed + args.seeds):
+        r = run_flightrl(s, args.rmse, args.budget, args.full, logdir, args.config)
         print(f"flightrl seed {s}: " + (f"{r['wall_s']:.1f} s, {r['step']} steps" if r["reached"]
                                         else f"not reached in {r['total_s']:.0f} s"), flush=True)
         results.append(r)

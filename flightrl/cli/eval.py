@@ -120,8 +120,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"{trajectory}: no such trajectory file")
     if args.aircraft is None:  # the policy's own aircraft, else the suite's, else the quadrotor
         args.aircraft = agent.aircraft() or SUITE_AIRCRAFT.get(args.suite or "") or "quadrotor"
-    if args.only and not args.suite:
+    if args.only is not None and not args.suite:
         raise CliError("--only needs --suite")
+    if args.only is not None and not any(p.strip() for p in args.only.split(",")):
+        raise CliError(f"--only {args.only!r} names no suite id; give id prefixes, e.g. --only Q0,Q2 "
+                       "(see: flightrl eval --help)")
     if args.episodes is None:
         episodes = DEFAULT_SUITE_EPISODES if args.suite else DEFAULT_EPISODES
     else:

@@ -31,6 +31,7 @@ import signal
 
 from flightrl.agents.ddpg import PRESETS
 from flightrl.cli.common import add_rerun_args
+from flightrl.training.loop import MAX_STEPS
 from flightrl.training.offpolicy import DISCRETE_ALGOS, is_discrete_algo, train
 
 
@@ -55,6 +56,9 @@ def register_cli(sub) -> None:
     p.add_argument("--run", help="run name: output goes to logs/<run>/ (one folder name)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--until-bar", action="store_true",
+                   help="stop at the first evaluation with no crash and mean position RMSE <= "
+                        "train.bar_rmse (0.10 m by default) (train.stop_at_bar)")
     p.add_argument("--prefill", metavar="DIR", help="flight logs (directory or glob) to load "
                    "into the replay buffer first (train.prefill)")
     add_rerun_args(p)
@@ -72,14 +76,20 @@ def _ignore_signals() -> None:
 
 
 def _cmd_train(args) -> int:
+    if args.steps is not None and not 1 <= args.steps <= MAX_STEPS:
+        raise ValueError(f"--steps must be an integer from 1 to {MAX_STEPS:,} (MAX_STEPS), "
+                         f"got {args.steps:,}")
     env = {k: v for k, v in (("aircraft", args.aircraft), ("manoeuvre", args.manoeuvre),
                              ("wind", args.wind), ("origin_agl", args.origin_agl)) if v is not None}
     train_o = {k: v for k, v in (("algo", args.algo), ("steps", args.steps), ("seed", args.seed),
                                  ("envs", args.envs)) if v is not None}
     if args.prefill:  # --prefill (flightrl.logs.replay)
         train_o["prefill"] = args.prefill
+    if args.until_bar:
+        train_o["stop_at_bar"] = True
     if is_discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
         for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),
+                            ("--until-bar", args.until_bar or None),
                             ("--origin-agl", args.origin_agl),
                             ("--rerun", None if args.rerun == "off" else args.rerun)):
             if value is not None:

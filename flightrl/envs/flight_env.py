@@ -115,6 +115,10 @@ class RewardWeights:
                 raise ValueError(f"reward.{f.name} must be {want}, got {v}")
 
 
+# The largest pos (m), vel (m/s) and rates (rad/s) bound: beyond it the initial state overflows.
+INIT_LIMIT = 1e6
+
+
 @dataclass
 class InitRanges:
     """Random initial offsets around the reference's start, drawn from `np_random`.
@@ -130,8 +134,10 @@ class InitRanges:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if not (math.isfinite(v) and v >= 0) or (f.name == "att" and v > 180):
-                raise ValueError(f"init.{f.name} must be a bound >= 0{' and <= 180 deg' if f.name == 'att' else ''}, got {v}")
+            top = 180.0 if f.name == "att" else INIT_LIMIT
+            if not (math.isfinite(v) and 0 <= v <= top):
+                limit = "180 deg" if f.name == "att" else f"{INIT_LIMIT:g} (INIT_LIMIT)"
+                raise ValueError(f"init.{f.name} must be a bound >= 0 and <= {limit}, got {v}")
 
 
 @dataclass

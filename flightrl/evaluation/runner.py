@@ -9,8 +9,10 @@ every metric. An env is nominal unless the entry or `env_overrides` asks for a r
 (a policy file's env settings never carry one). The classical baseline sees the same reference look-ahead as a policy (it
 samples the reference itself, `PIDGains.lead_s` ahead).
 
-Python API (the trainer uses `evaluate`):
+Python API:
 - `evaluate(agent, manoeuvre_spec, episodes, seed, ...) -> dict`: one manoeuvre, its record.
+- `evaluate_lockstep(batch_policy, manoeuvre_spec, ...) -> dict`: the same record, its episodes
+  flown side by side with one batched policy call per step (the trainer's periodic evaluation).
 - `run_suite(agent, suite="standard", ...) -> dict`: a whole suite (`flightrl.evaluation.suites`),
   the eval.json object.
 `agent` is anything `flightrl.evaluation.agent.resolve_agent` takes: a controller name ("pid"),
@@ -41,7 +43,7 @@ import numpy as np
 
 from flightrl import flightlog
 from flightrl.envs.flight_env import FlightEnv, InitRanges
-from flightrl.envs.rollout import rollout
+from flightrl.envs.rollout import BatchPolicy, rollout, rollouts
 from flightrl.evaluation import parallel
 from flightrl.evaluation.agent import Agent, AgentSource, resolve_agent
 from flightrl.evaluation.metrics import aggregate
@@ -116,7 +118,12 @@ def parse_init(text: str) -> dict[str, float]:
             raise ValueError(f"--init: bad item {item!r}; expected key=value with value >= 0, "
                              "keys pos (m), att (deg), vel (m/s), rates (rad/s)")
         out[key.strip()] = value
-    return init_bounds(out)
+    bounds = init_bounds(out)
+    try:
+        InitRanges(**bounds)  # the env's own bounds (INIT_LIMIT), named as the flag
+    except ValueError as e:
+        raise ValueError(f"--init: {e}") from None
+    return bounds
 
 
 def entry_id(spec: str | os.PathLike | Reference) -> str:
@@ -184,12 +191,18 @@ class _Setup:
     record: dict[str, Any]  # the entry's record, without episodes
 
 
+def _make_env(agent: Agent, entry: SuiteEntry, ref: Reference, aircraft: str,
+              env_overrides: Mapping[str, Any], lead_in_s: float,
+              init: dict[str, float]) -> FlightEnv:
+    overrides = {**agent.env_settings(), **env_overrides, **entry.env, "init": init}
+    return FlightEnv(aircraft=aircraft, reference=ref, wind=entry.wind, lead_in_s=lead_in_s,
+                     **overrides)
+
+
 def _setup(agent: Agent, entry: SuiteEntry, aircraft: str, env_overrides: Mapping[str, Any],
            lead_in_s: float, init: dict[str, float], seeds: Sequence[int]) -> _Setup:
-    overrides = {**agent.env_settings(), **env_overrides, **entry.env, "init": init}
     ref = make(entry.spec)
-    env = FlightEnv(aircraft=aircraft, reference=ref, wind=entry.wind, lead_in_s=lead_in_s,
-                    **overrides)
+    env = _make_env(agent, entry, ref, aircraft, env_overrides, lead_in_s, init)
     try:
         policy = agent.policy_for(env)
         kind = entry.kind or kind_of(ref)
@@ -390,6 +403,41 @@ def evaluate(policy_or_controller_factory: AgentSource | Agent,
         bar.close()
         if owned:
             sink.close()
+
+
+def evaluate_lockstep(policy: BatchPolicy, manoeuvre_spec: str | Reference,
+                      episodes: int = DEFAULT_EPISODES, seed: int = 0,
+                      aircraft: str = "quadrotor", wind: str = "calm",
+                      env_overrides: Mapping[str, Any] | None = None,
+                      lead_in_s: float = DEFAULT_LEAD_IN_S,
+                      init: Mapping[str, float] | None = None, controller: str = "policy") -> dict:
+    """`evaluate` for a batched policy, `policy(obs (k, obs_dim)) -> actions (k, act_dim)`: the
+    episodes fly side by side in this process with one policy call per step (a network's
+    forward pass costs about the same for 8 observations as for 1). Same seeds, envs and scoring
+    as `evaluate`; writes nothing. The trainer's periodic evaluation uses it."""
+    episodes, seed = check_episodes(episodes), check_seed(seed)
+    agent = resolve_agent(lambda env: policy)
+    ref = make(manoeuvre_spec)
+    wind = make_wind(wind).spec
+    e = SuiteEntry(entry_id(manoeuvre_spec), ref.spec, ref.spec, wind, None, {},
+                   kind_of(ref) not in ("flip", "inverted"))
+    seeds = range(seed, seed + episodes)
+    overrides, bounds = dict(env_overrides or {}), init_bounds(init)
+    t_start = time.perf_counter()
+    su = _setup(agent, e, aircraft, overrides, lead_in_s, bounds, seeds)
+    envs = [su.env]
+    try:
+        envs += [_make_env(agent, e, ref, aircraft, overrides, lead_in_s, bounds)
+                 for _ in seeds[1:]]
+        logs = rollouts(envs, policy, list(seeds), controller=controller)
+    finally:
+        for env in envs:
+            env.close()
+    eps = [_save_episode(log, score_episode(log, lead_in_s, su.kind, su.opts), e.id, s, None,
+                         None, t_start) for s, log in zip(seeds, logs, strict=True)]
+    rec = _finish_record(su.record, eps, time.perf_counter() - t_start)
+    rec["agent"] = agent.info
+    return rec
 
 
 def run_suite(policy_or_controller_factory: AgentSource | Agent,

@@ -56,6 +56,7 @@ from flightrl.training.checkpoint import bad, check_agent_state, check_count, ch
 from flightrl.training.config import from_dict, load_toml, to_toml
 from flightrl.training.loop import (
     MAX_EVAL_EPISODES,
+    MAX_STEPS,
     MAX_TORCH_THREADS,
     Cadence,
     EvalResult,
@@ -88,6 +89,8 @@ class DiscreteTrainSettings:
             (self.algo in ALGOS, f"algo must be one of {', '.join(ALGOS)}"),
             (self.env_id in ENV_CONFIGS, f"env_id must be one of {', '.join(ENV_CONFIGS)}"),
             (self.steps > 0 and self.seed >= 0, "need steps > 0 and seed >= 0"),
+            (self.steps <= MAX_STEPS,
+             f"steps must be in 1..{MAX_STEPS:,} (MAX_STEPS), got {self.steps:,}"),
             (min(self.eval_every, self.log_every, self.checkpoint_every) > 0,
              "eval_every, log_every and checkpoint_every must be > 0"),
             (self.eval_episodes >= 1 and self.torch_threads >= 1, "need eval_episodes >= 1, torch_threads >= 1"),

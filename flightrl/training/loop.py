@@ -12,25 +12,28 @@
   are ignored, so a second Ctrl-C cannot cut that short. No KeyboardInterrupt is raised in
   between: one raised inside a fork's handlers was swallowed, and the run went on;
 - the progress bar (tqdm, on stderr);
-- the cadence: a "train" row every `log_every` steps, an evaluation every `eval_every`, a
-  checkpoint every `checkpoint_every`, and the final checkpoint (and evaluation) at the end.
+- the cadence: a "train" row every `log_every` steps, an evaluation every `eval_every` (and,
+  with `eval_every_s`, whenever that many seconds passed since the last one), a checkpoint every
+  `checkpoint_every`, and the final checkpoint (and evaluation) at the end.
 
 A trainer hands the loop a `Task`: what one iteration, a metrics row, an evaluation and a
 checkpoint are. Anyone else plugs in through `Hooks`: `on_eval(step, result)` after every
 evaluation and `should_stop()` before every iteration (the sweep's trial reporter sends the
-evaluations to Ray Tune and stops a trial at the bar).
+evaluations to Ray Tune and stops a trial at the bar; `StopAtBar` ends a run at the bar).
 """
 
 from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import re
 import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -43,6 +46,7 @@ RUN_NAME = re.compile(r"[A-Za-z0-9_.-]+")
 
 MAX_TORCH_THREADS = 256
 MAX_EVAL_EPISODES = 10_000  # episodes per evaluation round
+MAX_STEPS = 10_000_000_000  # env steps of one run (train.steps, --steps): years at 10k steps/s
 
 
 def check_settings(checks: list[tuple[bool, str]], run: object) -> None:
@@ -274,6 +278,7 @@ class Cadence:
     eval_every: int
     checkpoint_every: int
     eval_at_last_step: bool = False  # also evaluate in the loop when `steps` is reached
+    eval_every_s: float = 0.0  # also evaluate once this many s have passed since the last one
 
 
 @dataclass
@@ -294,6 +299,27 @@ class Hooks:
     def should_stop(self) -> bool:
         """Before every iteration: True ends the run there (final checkpoint, as for a signal)."""
         return False
+
+
+class StopAtBar(Hooks):
+    """Ends the run at the first evaluation where some evaluated policy crashed in no episode
+    and its mean position RMSE is at most `rmse_m` (m); `reached` is (step, wall s) then."""
+
+    def __init__(self, rmse_m: float, clock: Callable[[], float]) -> None:
+        self.rmse_m, self.clock = rmse_m, clock
+        self.reached: tuple[int, float] | None = None
+
+    def on_eval(self, step: int, result: EvalResult) -> None:
+        if self.reached is None and any(at_bar(c, self.rmse_m) for c in result.candidates):
+            self.reached = (step, self.clock())
+
+    def should_stop(self) -> bool:
+        return self.reached is not None
+
+
+def at_bar(ev: dict, rmse_m: float) -> bool:
+    """Whether an evaluation's summary had no crash and a mean position RMSE <= rmse_m."""
+    return ev.get("crash_rate", 1.0) == 0.0 and ev.get("pos_rmse_m", math.inf) <= rmse_m
 
 
 class Task(Protocol):
@@ -345,6 +371,7 @@ class RunLoop:
         self.signal: int | None = None  # the signal that stopped the run
         self.stopped_by_hook = False
         self.last_eval: dict = {}
+        self.last_eval_step = -1  # the step of the latest evaluation
         self.best_score = float("-inf")
         self.start_step = 0
         self.next_log = self.next_eval = self.next_ckpt = 0
@@ -422,6 +449,7 @@ class RunLoop:
         """`task.evaluate(step)`, then every hook's `on_eval`."""
         result = task.evaluate(step)
         self.last_eval, self.best_score = result.metrics, result.best_score
+        self.last_eval_step = step
         for h in self.hooks:
             h.on_eval(step, result)
         return result
@@ -437,7 +465,7 @@ class RunLoop:
         self.next_eval = (step // c.eval_every + 1) * c.eval_every
         self.next_log = step + c.log_every
         bar = progress_bar(c.steps, step, self.progress)
-        self.t_start = time.perf_counter()
+        self.t_start = t_eval = time.perf_counter()
         clean = False
         try:
             while step < c.steps and not self._should_stop():
@@ -449,9 +477,12 @@ class RunLoop:
                     row = task.train_row(step)
                     self.log.write("train", step, **row)
                     bar.set_postfix(task.postfix(row, self.last_eval), refresh=False)
-                if step >= self.next_eval or (c.eval_at_last_step and step >= c.steps):
-                    self.next_eval += c.eval_every
+                due_by_time = c.eval_every_s > 0 and time.perf_counter() - t_eval >= c.eval_every_s
+                if step >= self.next_eval or due_by_time or (c.eval_at_last_step and step >= c.steps):
+                    if step >= self.next_eval:
+                        self.next_eval += c.eval_every
                     self.evaluate(task, step)
+                    t_eval = time.perf_counter()
                     bar.set_postfix(task.postfix({}, self.last_eval), refresh=False)
                 if step >= self.next_ckpt:
                     self.next_ckpt += c.checkpoint_every
@@ -463,7 +494,9 @@ class RunLoop:
             task.stop(clean)
         task.checkpoint(step)
         self.log.write("checkpoint", step, final=True)
-        if (step > self.start_step or not self.stopped) and task.final_eval(self.stopped):
+        # A final evaluation of the actors the loop has just evaluated would only repeat it.
+        if ((step > self.start_step or not self.stopped) and step != self.last_eval_step
+                and task.final_eval(self.stopped)):
             self.evaluate(task, step)
         return step
 

@@ -50,12 +50,14 @@ from flightrl.training.collector import Collector
 from flightrl.training.config import load_toml, merge, to_toml
 from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.training.offpolicy's before the loop had its module)
     MAX_EVAL_EPISODES,
+    MAX_STEPS,
     MAX_TORCH_THREADS,
     Cadence,
     EvalResult,
     Hooks,
     MetricsLog,
     RunLoop,
+    StopAtBar,
     check_run_name,
     check_settings,
 )
@@ -79,6 +81,7 @@ class TrainSettings:
     env_workers: int = 1  # 0 = collect in the trainer's process; 1 = in one worker; N = its envs in N
     buffer_size: int = 1_000_000
     eval_every: int = 10_000
+    eval_every_s: float = 0.0  # also evaluate once this many s passed since the last one; 0 = off
     eval_episodes: int = 5
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
     checkpoint_every: int = 20_000
@@ -94,11 +97,17 @@ class TrainSettings:
     curriculum_pos_weight: float = 0.0
     logdir: str = "logs"
     prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
+    # The bar: an evaluation with no crash and mean position RMSE <= bar_rmse (m). With
+    # stop_at_bar the run ends at the first one (`flightrl train --until-bar`).
+    stop_at_bar: bool = False
+    bar_rmse: float = 0.10
 
     def __post_init__(self) -> None:
         checks = [
             (self.algo in PRESETS, f"algo must be one of {sorted(PRESETS)}"),
             (self.steps > 0, "steps must be > 0"),
+            (self.steps <= MAX_STEPS,
+             f"steps must be in 1..{MAX_STEPS:,} (MAX_STEPS), got {self.steps:,}"),
             (self.seed >= 0, "seed must be >= 0"),
             (1 <= self.envs <= MAX_ENVS, f"envs must be in 1..{MAX_ENVS}, got {self.envs}"),
             (0 <= self.env_workers <= MAX_ENVS, f"env_workers must be in 0..{MAX_ENVS}, got {self.env_workers}"),
@@ -111,6 +120,8 @@ class TrainSettings:
              f"eval_episodes must be in 1..{MAX_EVAL_EPISODES:,}, got {self.eval_episodes:,}"),
             (1 <= self.torch_threads <= MAX_TORCH_THREADS,
              f"torch_threads must be in 1..{MAX_TORCH_THREADS}, got {self.torch_threads}"),
+            (0.0 <= self.eval_every_s < math.inf, "eval_every_s must be a number of seconds >= 0"),
+            (0.0 < self.bar_rmse < math.inf, "bar_rmse must be a distance > 0 (m)"),
             (0.0 < self.curriculum_start <= 1.0, "curriculum_start must be in (0, 1]"),
             (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
             (self.curriculum_pos_weight >= 0, "curriculum_pos_weight must be >= 0"),
@@ -250,9 +261,14 @@ class Trainer:
     # ------------------------------------------------------------------------------ set-up
     def run(self) -> dict:
         t = self.cfg.train
-        cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every)
+        cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every,
+                          eval_every_s=t.eval_every_s)
+        hooks = list(self.hooks)
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
-                     hooks=self.hooks, after_signal=self.after_signal) as loop:
+                     hooks=hooks, after_signal=self.after_signal) as loop:
+            bar = StopAtBar(t.bar_rmse, loop.elapsed)
+            if t.stop_at_bar:
+                loop.hooks.append(bar)
             self.loop = loop
             if self.resume:  # before the checkpoint is read: a live run's files are not ours
                 loop.lock()
@@ -270,7 +286,11 @@ class Trainer:
             step = loop.run(self, step)
             if self.sink is not None:
                 self.sink.close()
-            return loop.summary(step)
+            summary = loop.summary(step)
+            if bar.reached:
+                summary["bar"] = {"step": bar.reached[0], "wall_s": bar.reached[1],
+                                  "rmse_m": t.bar_rmse}
+            return summary
 
     def _set_up(self, loop: RunLoop) -> int:
         """Agent, buffer (restored on a resume), run directory and log; returns the first step."""
@@ -340,13 +360,23 @@ class Trainer:
 
     def evaluate(self, step: int) -> EvalResult:
         """Evaluate the online actor and its Polyak-averaged target; keep the better as
-        `policy.pt` when it beats the best so far. The round's metrics are the online actor's."""
+        `policy.pt` when it beats the best so far. The round's metrics are the online actor's.
+        While collecting, the online actor flies in the (otherwise idle) collector process and
+        the target here, at the same time."""
         agent, log = self.agent, self.loop.log
         wall = self.loop.elapsed()
-        evals = {}
-        for which, net in (("online", agent.actor), ("target", agent.actor_target)):
-            evals[which] = ev = self._evaluate(step, net)
+        args = self._eval_args()
+        if self._collecting:
+            self.collector.run_async(evaluate_actor, *args)
+        target = evaluate_actor(agent.actor_target, *args)
+        online = self.collector.run_result() if self._collecting else evaluate_actor(agent.actor, *args)
+        evals = {"online": online, "target": target}
+        for which, ev in evals.items():
             log.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
+            self._log_eval_event(step, which, ev)
+        if self.sink is not None and step != self._recorded_step:
+            self._recorded_step = step
+            self._record_eval_episode(step)
         agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]))
         which = max(evals, key=lambda k: eval_score(evals[k]))
         if eval_score(evals[which]) > self.best:
@@ -398,37 +428,19 @@ class Trainer:
                 "actor": actor,
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
 
-    def _evaluate(self, step: int, actor: torch.nn.Module) -> dict:
-        """Deterministic episodes of `actor` with fixed seeds, by the `flightrl eval` protocol
-        (2 s hover lead-in left out of the metrics), from the training env's full offsets."""
-        from flightrl.evaluation.runner import evaluate
-
+    def _eval_args(self) -> tuple:
+        """`evaluate_actor`'s arguments after the actor."""
         t, e = self.cfg.train, self.cfg.env
+        return (t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft, e.wind,
+                policy_env_settings(e), dataclasses.asdict(e.init))
 
-        def policy(obs):
-            with torch.inference_mode():
-                return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-
-        rec = evaluate(lambda env: policy, t.eval_manoeuvre or e.manoeuvre, episodes=t.eval_episodes,
-                       seed=10_000, aircraft=e.aircraft, wind=e.wind,
-                       env_overrides=policy_env_settings(e), init=dataclasses.asdict(e.init))
-        if self.sink is not None and actor is self.agent.actor and step != self._recorded_step:
-            self._recorded_step = step  # the final round repeats the last step's: recorded once
-            self._record_eval_episode(step)
-        agg = rec["aggregate"]
-        m = agg["metrics"]
-        if self.sink is not None:  # the evaluation's result in the run's Rerun event log
-            which = "online" if actor is self.agent.actor else "target"
+    def _log_eval_event(self, step: int, which: str, ev: dict) -> None:
+        """The evaluation's result in the run's Rerun event log."""
+        if self.sink is not None:
             self.sink.log_event(
-                f"eval at step {step} ({which} actor): success {agg['success_rate']:.0%}, crashes "
-                f"{agg['crash_rate']:.0%}, position RMSE {m['pos_rmse_m']['mean']:.3f} m",
-                step=step, level="WARN" if agg["crash_rate"] > 0 else "INFO")
-        return {
-            "success_rate": agg["success_rate"], "crash_rate": agg["crash_rate"],
-            "pos_rmse_m": m["pos_rmse_m"]["mean"], "pos_rmse_worst_m": m["pos_rmse_m"]["worst"],
-            "pos_max_m": m["pos_max_m"]["worst"], "att_rms_deg": m["att_rms_deg"]["mean"],
-            "episodes": t.eval_episodes,
-        }
+                f"eval at step {step} ({which} actor): success {ev['success_rate']:.0%}, crashes "
+                f"{ev['crash_rate']:.0%}, position RMSE {ev['pos_rmse_m']:.3f} m",
+                step=step, level="WARN" if ev["crash_rate"] > 0 else "INFO")
 
     def _record_eval_episode(self, step: int) -> None:
         """Fly the first eval episode again and send it to Rerun with the critic's view of it:
@@ -444,7 +456,7 @@ class Trainer:
             seen.append(obs)
             return self.agent.act(obs, deterministic=True)
 
-        log = rollout(env, policy, seed=10_000, controller=f"{t.algo}@{step}")
+        log = rollout(env, policy, seed=EVAL_SEED, controller=f"{t.algo}@{step}")
         final = env.observation()
         obs = torch.from_numpy(np.stack(seen + [final]))
         act = torch.from_numpy(log.action.astype(np.float32))
@@ -504,6 +516,32 @@ class Trainer:
         return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
 
 
+EVAL_SEED = 10_000  # the first seed of the training-time evaluation (the tests use 0 on)
+
+
+def evaluate_actor(actor: torch.nn.Module, manoeuvre: str, episodes: int, aircraft: str,
+                   wind: str, env_overrides: dict, init: dict) -> dict:
+    """Deterministic episodes of `actor` with fixed seeds, by the `flightrl eval` protocol
+    (2 s hover lead-in left out of the metrics), flown side by side with one batched forward
+    pass per step; the summary an "eval" row holds."""
+    from flightrl.evaluation.runner import evaluate_lockstep
+
+    def policy(obs):
+        with torch.inference_mode():
+            return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    agg = evaluate_lockstep(policy, manoeuvre, episodes=episodes, seed=EVAL_SEED,
+                            aircraft=aircraft, wind=wind, env_overrides=env_overrides,
+                            init=init)["aggregate"]
+    m = agg["metrics"]
+    return {
+        "success_rate": agg["success_rate"], "crash_rate": agg["crash_rate"],
+        "pos_rmse_m": m["pos_rmse_m"]["mean"], "pos_rmse_worst_m": m["pos_rmse_m"]["worst"],
+        "pos_max_m": m["pos_max_m"]["worst"], "att_rms_deg": m["att_rms_deg"]["mean"],
+        "episodes": episodes,
+    }
+
+
 def _postfix(row: dict, ev: dict) -> dict:
     out = {}
     if row.get("ep_return") is not None:
@@ -545,6 +583,10 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
                       progress=progress, after_signal=after_signal, rerun_options=rerun_options)
     summary = trainer.run()
     ev = summary["last_eval"]
+    if "bar" in summary:
+        b = summary["bar"]
+        print(f"at the bar (no crash, pos RMSE <= {b['rmse_m']:g} m) at step {b['step']}, "
+              f"{b['wall_s']:.1f} s into training", file=sys.stderr)
     print(f"{'stopped' if summary['interrupted'] else 'finished'} at step {summary['step']} in "
           f"{summary['wall_s']:.0f} s; last eval: success {ev.get('success_rate', 0):.0%}, "
           f"pos RMSE {ev.get('pos_rmse_m', float('nan')):.3f} m; policy: {run_dir / 'policy.pt'}",

@@ -1,0 +1,147 @@
+"""The trainer's periodic evaluation: episodes flown side by side, the online actor in the
+collector process, evaluation by time, and stopping at the bar."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from flightrl.agents.networks import make_actor
+from flightrl.cli import main
+from flightrl.evaluation.runner import evaluate, evaluate_lockstep
+from flightrl.training import offpolicy
+from flightrl.training.loop import EvalResult, StopAtBar
+from flightrl.training.offpolicy import evaluate_actor, resolve_config
+
+RUN = """
+[train]
+steps = {steps}
+envs = 2
+env_workers = {workers}
+eval_every = {eval_every}
+eval_episodes = 2
+checkpoint_every = 1000
+log_every = 250
+logdir = "{logdir}"
+{extra}
+
+[env]
+manoeuvre = "hover:duration=1"
+init = {{ pos = 0.05, att = 1.0, vel = 0.0, rates = 0.0 }}
+
+[agent]
+hidden = [32, 32]
+learning_starts = 250
+batch_size = 64
+"""
+
+
+def _train(tmp_path: Path, name: str, steps: int = 1000, workers: int = 1,
+           eval_every: int = 500, extra: str = "", flags: tuple[str, ...] = ()) -> Path:
+    cfg = tmp_path / f"{name}.toml"
+    cfg.write_text(RUN.format(steps=steps, workers=workers, eval_every=eval_every,
+                              logdir=tmp_path / "logs", extra=extra))
+    assert main(["train", "--config", str(cfg), "--run", name, "--no-progress", *flags]) == 0
+    return tmp_path / "logs" / name
+
+
+def _evals(run: Path) -> list[dict]:
+    rows = map(json.loads, (run / "metrics.jsonl").read_text().splitlines())
+    return [r for r in rows if r["kind"] == "eval"]
+
+
+def _actor(seed: int = 0) -> torch.nn.Module:
+    torch.manual_seed(seed)
+    return make_actor(43, 4, (32, 32), "relu")
+
+
+def test_lockstep_episodes_score_as_the_serial_evaluation():
+    actor = _actor()
+
+    def batched(obs):
+        with torch.inference_mode():
+            return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    kw = dict(episodes=3, seed=5, init={"pos": 0.5, "att": 10.0})
+    serial = evaluate(lambda env: batched, "hover:duration=2", **kw)
+    side_by_side = evaluate_lockstep(batched, "hover:duration=2", **kw)
+    for a, b in zip(serial["episodes"], side_by_side["episodes"], strict=True):
+        assert a["seed"] == b["seed"] and a["steps"] == b["steps"]
+        assert a["metrics"]["pos_rmse_m"] == pytest.approx(b["metrics"]["pos_rmse_m"], rel=1e-5)
+    assert serial["aggregate"]["success_rate"] == side_by_side["aggregate"]["success_rate"]
+
+
+def test_episodes_that_end_at_different_steps_each_get_their_own_log():
+    def crash_some(obs):  # full throttle down for the episodes whose x error is negative
+        a = np.zeros((len(obs), 4))
+        a[obs[:, 0] < 0] = -1.0
+        return a
+
+    rec = evaluate_lockstep(crash_some, "hover:duration=3", episodes=4, seed=0,
+                            init={"pos": 0.5}, lead_in_s=0.0)
+    steps = [e["steps"] for e in rec["episodes"]]
+    assert len(set(steps)) > 1 and max(steps) == 150  # 3 s at 50 Hz for the survivors
+
+
+def test_the_online_actor_scores_the_same_in_the_collector_process(tmp_path):
+    in_worker = _evals(_train(tmp_path, "worker", workers=1))
+    here = _evals(_train(tmp_path, "here", workers=0))
+    assert [r["step"] for r in in_worker] == [500, 500, 1000, 1000]
+    for a, b in zip(in_worker, here, strict=True):
+        assert a["actor"] == b["actor"]
+        assert a["pos_rmse_m"] == pytest.approx(b["pos_rmse_m"], rel=1e-6)
+
+
+def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
+    rows = _evals(_train(tmp_path, "once", steps=1000, eval_every=500))
+    assert [(r["step"], r["actor"]) for r in rows] == [
+        (500, "online"), (500, "target"), (1000, "online"), (1000, "target")]
+
+
+def test_evaluation_by_time_adds_rounds_between_the_step_cadence(tmp_path):
+    rows = _evals(_train(tmp_path, "timed", steps=1000, eval_every=100_000,
+                         extra="eval_every_s = 0.5"))
+    steps = sorted({r["step"] for r in rows})
+    assert len(steps) >= 3 and steps[-1] == 1000  # timed rounds, then the final evaluation
+    assert all(0 < s < 1000 for s in steps[:-1])
+
+
+def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, monkeypatch):
+    # The evaluation is the real one with its RMSE scaled by 1/100 from the second round on
+    # (the first round's actors are too young to be at a bar): the run must end at that round.
+    real, rounds = offpolicy.evaluate_actor, []
+
+    def scaled(actor, *args):
+        ev = real(actor, *args)
+        rounds.append(ev)
+        if len(rounds) > 2:
+            ev = {**ev, "crash_rate": 0.0, "pos_rmse_m": ev["pos_rmse_m"] / 100}
+        return ev
+
+    monkeypatch.setattr(offpolicy, "evaluate_actor", scaled)
+    run = _train(tmp_path, "bar", steps=5000, workers=0, eval_every=500, flags=("--until-bar",))
+    rows = _evals(run)
+    assert [r["step"] for r in rows] == [500, 500, 1000, 1000] and len(rounds) == 4
+    assert "at the bar (no crash, pos RMSE <= 0.1 m) at step 1000" in capsys.readouterr().err
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["step"] == 1000  # stopped there, with a final checkpoint
+    assert resolve_config(str(run / "config.toml")).train.stop_at_bar
+
+
+def test_the_bar_needs_no_crash_and_the_rmse():
+    bar = StopAtBar(0.1, clock=lambda: 7.0)
+    bar.on_eval(10, EvalResult({}, [{"crash_rate": 0.125, "pos_rmse_m": 0.05},
+                                    {"crash_rate": 0.0, "pos_rmse_m": 0.11}]))
+    assert not bar.should_stop()
+    bar.on_eval(20, EvalResult({}, [{"crash_rate": 0.0, "pos_rmse_m": 0.2},
+                                    {"crash_rate": 0.0, "pos_rmse_m": 0.1}]))
+    assert bar.should_stop() and bar.reached == (20, 7.0)
+
+
+def test_evaluate_actor_summarises_an_eval_round():
+    ev = evaluate_actor(_actor(), "hover:duration=1", 2, "quadrotor", "calm", {},
+                        {"pos": 0.05, "att": 1.0})
+    assert ev["episodes"] == 2 and 0.0 <= ev["crash_rate"] <= 1.0
+    assert ev["pos_rmse_worst_m"] >= ev["pos_rmse_m"] > 0.0
