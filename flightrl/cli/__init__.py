@@ -5,19 +5,26 @@ Each subcommand lives in a module with `register_cli(subparsers)` (`COMMAND_MODU
 order `flightrl --help` lists them); this module builds the parser and runs the command. Bad
 input (an unknown aircraft, manoeuvre, key or file, a number out of range) and OS errors (a
 full or read-only disk) print one line, `flightrl: error: ...`, and exit with code 2
-(`EXIT_USAGE`), without a traceback.
+(`EXIT_USAGE`), without a traceback. Output to a pipe whose reader has gone (`| head -1`) ends
+quietly with exit code 141 (`EXIT_CLOSED_PIPE`, 128 + SIGPIPE).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import select
 import sys
 
 from flightrl.cli.common import EXIT_USAGE, CliError, add_rerun_args, check_rerun_args
 
-__all__ = ["COMMAND_MODULES", "EXIT_USAGE", "ArgumentParser", "CliError", "add_rerun_args",
+__all__ = ["COMMAND_MODULES", "EXIT_CLOSED_PIPE", "EXIT_USAGE", "ArgumentParser", "CliError", "add_rerun_args",
            "build_parser", "main"]
+
+# The exit code when stdout's reader has gone (`flightrl manoeuvres | head -1`): 128 + SIGPIPE,
+# as a shell reports cat or grep stopped by SIGPIPE.
+EXIT_CLOSED_PIPE = 141
 
 # The modules that add subcommands, in help order. A tuple lists the places one may be found
 # (the first that exists is used).
@@ -79,6 +86,17 @@ def _subparser(parser: argparse.ArgumentParser, name: str | None) -> argparse.Ar
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        rc = _run(argv)
+        sys.stdout.flush()  # a reader that has gone shows here, not at interpreter exit
+        return rc
+    except BrokenPipeError:
+        if not _stdout_closed():
+            raise
+        return _quiet_after_closed_pipe()
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # named with the subcommand's own --help
@@ -90,15 +108,47 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         check_rerun_args(args)
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return rc
+    except BrokenPipeError as e:
+        if _stdout_closed():
+            raise
+        return _error_line(e)
     except (ValueError, OSError) as e:  # OSError: missing file, read-only or full disk, ...
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"flightrl: error: {msg}", file=sys.stderr)
-        return EXIT_USAGE
+        return _error_line(e)
     except KeyboardInterrupt:
         print("flightrl: interrupted", file=sys.stderr)
         return 130
 
+
+def _error_line(e: Exception) -> int:
+    msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+    print(f"flightrl: error: {msg}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def _stdout_closed() -> bool:
+    """Whether stdout is a pipe or socket whose reader has gone (poll says POLLERR)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # not a file descriptor (a StringIO)
+        return False
+
+
+def _quiet_after_closed_pipe() -> int:
+    """`flightrl manoeuvres | head -1`: the reader has gone. No error and no traceback; stdout
+    goes to /dev/null (what is still buffered is dropped there at exit) and the exit code is
+    that of a Unix filter killed by SIGPIPE in a pipeline, 128 + 13 (EXIT_CLOSED_PIPE)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):
+        pass
+    return EXIT_CLOSED_PIPE
 
 if __name__ == "__main__":
     sys.exit(main())
