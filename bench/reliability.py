@@ -34,8 +34,8 @@ stdin /dev/null, stdout and stderr to files in `<case>`, an address-space limit 
 
 The counts come from the outcomes, and every failure is written with a command line that
 reproduces it. Train cases use a tiny config (`tiny.toml`: 1 env, 8 hidden units) and at most
-300 steps; `train --steps` has no upper bound (a huge count is a long run, not an error), so
-no valid count above 300 is drawn (nor for `export --rollout-steps`). Fly, eval and replay
+300 steps; no valid `train --steps` count above 300 is drawn (a count up to `MAX_STEPS` is a
+long run, not an error; one above it is refused), nor for `export --rollout-steps`. Fly, eval and replay
 cases keep episodes short and few, but huge, negative and non-finite values of every option are
 drawn too: those must be refused quickly, before anything is allocated. Half the cases are
 tame (every value valid and quick), so that runs that get past the checks are common too.
@@ -81,6 +81,7 @@ if str(ROOT) not in sys.path:
 
 from flightrl.manoeuvres import MANOEUVRES  # noqa: E402  (numpy only: the parent stays small)
 from flightrl.sim.wind import _MODELS as WIND_MODELS  # noqa: E402
+from flightrl.training.loop import MAX_STEPS  # noqa: E402  (train --steps above it: refused)
 
 OUT_MD = ROOT / "bench" / "results" / "reliability.md"
 CLI = [sys.executable, "-m", "flightrl.cli"]
@@ -322,16 +323,17 @@ EPISODES = numbers(["1", "2", "0"])
 WORKERS = numbers(["1", "2", "0"])
 
 
-def _big_valid_int(text: str) -> bool:
-    """A count argparse's int() takes that is over 300: a long, valid run."""
+def _big_valid_int(text: str, top: float = float("inf")) -> bool:
+    """A count argparse's int() takes that is over 300 (and at most `top`): a long, valid run."""
     try:
-        return int(text) > 300
+        return 300 < int(text) <= top
     except ValueError:
         return False
 
 
 STEPS = st.one_of(st.integers(1, 300).map(str),
-                  numbers(["0", "-1", "1"]).filter(lambda v: not _big_valid_int(v)))
+                  numbers(["0", "-1", "1", str(MAX_STEPS + 1)]).filter(
+                      lambda v: not _big_valid_int(v, MAX_STEPS)))
 ROLLOUT = numbers(["5", "0", "-1"]).filter(lambda v: not _big_valid_int(v))
 
 
@@ -371,7 +373,7 @@ def eval_cases(draw) -> list[str]:
              "/dev/null", "/dev/zero", "policy.pt"]))]
     elif what == "suite":  # only with a filter that selects nothing, or nonsense: suites are long
         argv += ["--suite", draw(st.sampled_from(["standard", "bogus", "ah1s", "robustness"])),
-                 "--only", draw(st.sampled_from(["zz", "é", "Q99", "zz,Q99"]))]
+                 "--only", draw(st.sampled_from(["zz", "é", "Q99", "zz,Q99", "", ",", " "]))]
     argv += flags(draw, tame, [
         ("--aircraft", AIRCRAFT), ("--episodes", EPISODES), ("--seed", SEEDS),
         ("--wind", wind_specs()), ("--init", init_specs()),
