@@ -21,7 +21,8 @@ bench imports the CLI once (torch, numpy, JSBSim: `PRELOAD`), then forks one chi
 ARGV` instead, an import of torch each). Each child has its own session, its working
 directory a fresh `<case>/d1/d2/w` holding the fixture files it names, TMPDIR `<case>/tmp`,
 stdin /dev/null, stdout and stderr to files in `<case>`, an address-space limit (RLIMIT_AS,
-`--rlimit-gb`, default 2.5) and a time bound (`--timeout`). A case fails when:
+`--rlimit-gb`, default 2.5; in fork mode beyond what the bench has mapped when it forks, about
+1 GB of imports a fresh interpreter maps too) and a time bound (`--timeout`). A case fails when:
 
 - the exit code is not 0 or 2 (a signal, an abort, exit 1 from an escaped exception);
 - stderr contains "Traceback";
@@ -53,6 +54,7 @@ import concurrent.futures as futures
 import dataclasses
 import io
 import json
+import math
 import os
 import platform
 import re
@@ -519,9 +521,16 @@ def _distinct(n: int, seed: int, strategy: st.SearchStrategy) -> list[list[str]]
 def draw_cases(n: int, seed: int) -> list[list[str]]:
     """`n` distinct command lines, each subcommand its share (`GROUPS`), interleaved so that any
     prefix of the list is a mix (hypothesis, seeded: the same `n` and `seed` give the same list;
-    a group with fewer distinct cases than its share gives fewer)."""
-    per = {g: _distinct(max(1, round(n * w)), seed + k, s)
-           for k, (g, (s, w)) in enumerate(GROUPS.items())}
+    a group with fewer distinct cases than its share gives fewer, and the others more)."""
+    want = {g: max(1, round(n * w)) for g, (_, w) in GROUPS.items()}
+    per = {g: _distinct(want[g], seed + k, s) for k, (g, (s, _)) in enumerate(GROUPS.items())}
+    short = n - sum(map(len, per.values()))
+    if short > 0:  # a group ran out of distinct cases (misc): the others make up the count
+        full = {g: w for g, (_, w) in GROUPS.items() if len(per[g]) >= want[g]}
+        for k, (g, (s, _)) in enumerate(GROUPS.items()):
+            if g in full:
+                extra = math.ceil(short * full[g] / sum(full.values()))
+                per[g] = _distinct(want[g] + extra, seed + k, s)
     keyed = [((i + 0.5) / len(cases), g, argv) for g, cases in per.items()
              for i, argv in enumerate(cases)]
     return [argv for *_, argv in sorted(keyed, key=lambda t: t[:2])][:n]
@@ -702,6 +711,7 @@ def _child(argv: list[str], case: Path, work: Path, tmp: Path, limit: int, targe
     SystemExit: its code), the atexit handlers, and `os._exit`. Never returns."""
     code = 70
     try:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the bench's own handler
         os.setsid()
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
         os.chdir(work)
@@ -752,16 +762,24 @@ def _child(argv: list[str], case: Path, work: Path, tmp: Path, limit: int, targe
         os._exit(code)
 
 
+def _mapped_gb() -> float:
+    """This process's address space now (VmSize), GB: a forked child starts with all of it."""
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) for ln in f if ln.startswith("VmSize:")) / (1 << 20)
+
+
 def run_cases_forked(cases: list[tuple[int, list[str]]], fixtures: Path, base: Path,
                      timeout: float, rlimit_gb: float, max_rss_gb: float, workers: int = 1,
                      on_result=None, should_stop=None, target=None) -> list[Result]:
     """Run each `(index, argv)` of `cases` in a child forked from this process, `workers` at a
     time, in a fresh directory under `base` (see `_child`); check each as `run_case` does. The
-    exit status and peak RSS come from wait4; a case past `timeout` has its session killed.
+    exit status and peak RSS come from wait4; a case past `timeout` has its session killed. Its
+    address space (RLIMIT_AS) may grow by `rlimit_gb` beyond what this process has mapped when
+    it forks (the imports the child starts with: a fresh interpreter maps them too).
     `on_result(result)` is called as each ends; `should_stop()` is asked before each start.
     `target(argv)` runs the command (default: `flightrl.cli.main`); call `preload()` first."""
     target = target or _cli_main
-    limit = int(rlimit_gb * (1 << 30))
+    limit = int((_mapped_gb() + rlimit_gb) * (1 << 30))
     pending = list(cases)
     running: dict[int, tuple] = {}
     results: list[Result] = []
@@ -939,7 +957,10 @@ def write_md(path: Path, args, tables: dict | None, lengths: dict | None, result
               + (" (stopped at the time budget)" if stopped_early else "")
               + f", {args.workers} at a time ({args.mode} mode), in {fuzz_wall / 60:.1f} min; "
               f"hypothesis seed "
-              f"{args.seed}. Limits: RLIMIT_AS {args.rlimit_gb:g} GB, peak RSS {args.max_rss_gb:g} GB, "
+              f"{args.seed}. Limits: RLIMIT_AS {args.rlimit_gb:g} GB"
+              + (f" beyond the bench's own {args.parent_vm_gb:.2f} GB mapped at the fork"
+                 if args.mode == "fork" else "")
+              + f", peak RSS {args.max_rss_gb:g} GB, "
               f"{args.timeout:g} s each.", "",
               "| group | run | passed | failed | exit 0 | exit 2 | median s | max peak RSS MB |",
               "|---|---|---|---|---|---|---|---|"]
@@ -1000,7 +1021,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="each case a child forked from the bench after it has imported the CLI "
                          "(default), or a fresh `python -m flightrl.cli` (slower: an import each)")
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds a case may run")
-    ap.add_argument("--rlimit-gb", type=float, default=2.5, help="RLIMIT_AS of each case, GB")
+    ap.add_argument("--rlimit-gb", type=float, default=2.5,
+                    help="RLIMIT_AS of each case, GB (fork mode: beyond what the bench has mapped)")
     ap.add_argument("--max-rss-gb", type=float, default=2.0, help="peak RSS a case may reach, GB")
     ap.add_argument("--budget-s", type=float, default=0.0,
                     help="stop starting fuzz cases after this many seconds (0: no limit)")
@@ -1020,6 +1042,10 @@ def main(argv: list[str] | None = None) -> int:
         lengths = table_lengths()
         tables = run_tables()
         print(f"  {tables['summary']} ({tables['wall_s']} s)", flush=True)
+    def terminated(signum, frame):  # SIGTERM: the finally blocks end the cases, remove the files
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, terminated)
     base = Path(tempfile.mkdtemp(prefix="flightrl-reliability-"))
     results: list[Result] = []
     reruns: dict[int, Result] = {}
@@ -1070,10 +1096,11 @@ def main(argv: list[str] | None = None) -> int:
             return run_case(r.index, r.argv, fixtures, runs, args.timeout, args.rlimit_gb,
                             args.max_rss_gb)
 
-        args.parent_rss_mb = 0.0
+        args.parent_rss_mb = args.parent_vm_gb = 0.0
         if args.mode == "fork":
             preload()
             args.parent_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            args.parent_vm_gb = _mapped_gb()
             run_cases_forked(list(enumerate(cases)), fixtures, runs, args.timeout, args.rlimit_gb,
                              args.max_rss_gb, args.workers, on_result=record,
                              should_stop=out_of_time)

@@ -143,7 +143,7 @@ def test_forked_runner_bounds_and_checks_each_case(tmp_path):
     reported = []
     _RSS_BOUND_GB[0] = _status_gb("VmRSS") + 0.2
     results = bench.run_cases_forked(list(enumerate([[n] for n in names])), fixtures, tmp_path,
-                                     timeout=3, rlimit_gb=_status_gb("VmSize") + _RSS_BOUND_GB[0] + 1,
+                                     timeout=3, rlimit_gb=_RSS_BOUND_GB[0] + 1,
                                      max_rss_gb=_RSS_BOUND_GB[0],
                                      target=_fake_cli, on_result=reported.append)
     by = {r.argv[0]: r for r in results}
@@ -186,8 +186,7 @@ def test_forked_child_runs_in_its_own_directories(tmp_path):
 
 
 def _status_gb(key: str) -> float:
-    """This process's VmRSS (resident) or VmSize (address space) now, GB: a forked child starts
-    with both."""
+    """This process's VmRSS (resident memory) now, GB: a forked child starts with it."""
     with open("/proc/self/status") as f:
         kb = next(int(line.split()[1]) for line in f if line.startswith(key + ":"))
     return kb / (1 << 20)
