@@ -859,6 +859,22 @@ TABLES = {  # test function -> the module-level table it is parametrized over
     "test_out_of_range_options_are_one_line_exit_2": "BAD_OPTIONS",
 }
 TEST_FILE = "tests/test_reliability.py"
+# The reported cases whose tests live beside the code they cover, run and counted with the tables.
+ELSEWHERE = (
+    "tests/test_train.py::test_sizes_past_their_limits_are_one_line_errors",  # sizes, lr = inf, depth
+    "tests/test_train.py::test_a_run_name_is_one_folder_name",  # --run .. / .
+    "tests/test_train.py::test_a_second_run_on_a_busy_directory_is_refused_naming_the_pid",
+    "tests/test_train.py::test_the_lock_of_a_dead_process_is_taken_over",
+    "tests/test_train.py::test_a_checkpoint_that_does_not_fit_is_refused_before_anything_is_loaded",
+    "tests/test_train.py::test_orphan_replay_buffers_are_removed_when_a_run_resumes",
+    "tests/test_train.py::test_a_double_ctrl_c_during_start_up_exits_quietly",
+    "tests/test_collector.py::test_collecting_in_a_worker_gives_the_same_run_bit_for_bit",  # env_workers 2
+    "tests/test_collector.py::test_a_killed_trainer_leaves_its_collector_quiet",
+    "tests/test_env.py::test_raw_step_before_reset_says_to_reset_first",
+    "tests/test_env.py::test_reset_refuses_a_bad_seed_with_value_error",
+    "tests/test_flightlog.py::test_crafted_archive_is_refused_from_its_headers",
+    "tests/test_rerun.py::test_serve_listens_on_localhost_unless_bound_elsewhere",
+)
 
 
 def table_lengths() -> dict[str, int]:
@@ -875,11 +891,12 @@ def table_lengths() -> dict[str, int]:
 
 
 def run_tables(timeout: float = 1800) -> dict:
-    """pytest on the reliability tests (not the slow ones); outcomes per group from JUnit XML."""
+    """pytest on the reliability tests and `ELSEWHERE` (not the slow ones); outcomes per group
+    from JUnit XML (a test of another file is its own group, named file::function)."""
     with tempfile.TemporaryDirectory() as d:
         xml = Path(d) / "junit.xml"
         cmd = [sys.executable, "-m", "pytest", "-q", "-m", "not slow", "-p", "no:cacheprovider",
-               f"--junitxml={xml}", TEST_FILE]
+               f"--junitxml={xml}", TEST_FILE, *ELSEWHERE]
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
         wall = time.perf_counter() - t0
@@ -888,18 +905,19 @@ def run_tables(timeout: float = 1800) -> dict:
         for tc in ET.parse(xml).getroot().iter("testcase"):
             name = tc.get("name", "")
             func = name.split("[")[0]
-            group = TABLES.get(func, func)
+            where = tc.get("classname", "").replace(".", "/") + ".py"  # tests.test_x -> tests/test_x.py
+            group = TABLES.get(func, func) if where == TEST_FILE else f"{where}::{func}"
             outcome = "passed"
             for tag in ("failure", "error", "skipped"):
                 el = tc.find(tag)
                 if el is not None:
                     outcome = {"failure": "failed", "error": "error", "skipped": "skipped"}[tag]
                     if tag != "skipped":
-                        failures.append({"test": f"{TEST_FILE}::{name}",
+                        failures.append({"test": f"{where}::{name}",
                                          "message": (el.get("message") or "")[:300]})
                     break
             groups.setdefault(group, Counter())[outcome] += 1
-    return {"command": "python -m pytest -q -m 'not slow' " + TEST_FILE,
+    return {"command": "python -m pytest -q -m 'not slow' " + " ".join([TEST_FILE, *ELSEWHERE]),
             "rc": proc.returncode, "wall_s": round(wall, 1),
             "summary": (proc.stdout.strip().splitlines() or [""])[-1],
             "groups": {g: dict(c) for g, c in groups.items()}, "failures": failures}
@@ -924,7 +942,7 @@ def write_md(path: Path, args, tables: dict | None, lengths: dict | None, result
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (shared with other work), "
              f"Python {platform.python_version()}.", ""]
     if tables is not None:
-        lines += ["## 1. The case tables of tests/test_reliability.py", "",
+        lines += ["## 1. The case tables of tests/test_reliability.py, and the tests elsewhere", "",
                   f"`{tables['command']}`: {tables['summary']} (exit {tables['rc']}, "
                   f"{tables['wall_s']} s). Every test case's outcome, read from pytest's JUnit "
                   "XML; a table-driven test is named by its table, with the table's length beside "
