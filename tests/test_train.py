@@ -385,7 +385,7 @@ BIG_CONFIGS = [  # (body, words of the error): each was accepted and then crashe
     ("[train]\nenvs = 100000\n", "envs must be in 1..256"),
     ("[train]\ntorch_threads = 100000\n", "torch_threads must be in 1..256"),
     ("[train]\neval_episodes = 1000000000000\n", "eval_episodes must be in 1..10,000"),
-    ("[train]\nbuffer_size = 100000000000\nsteps = 100000000000\n", "buffer_size must be <= 1,000,000,000"),
+    ("[train]\nbuffer_size = 100000000000\nsteps = 10000000000\n", "buffer_size must be <= 1,000,000,000"),
     (_deep_array(100_000), "nested more than 32 levels deep"),
     (_deep_array(40), "nested more than 32 levels deep"),
 ]
