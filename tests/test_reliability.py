@@ -1183,6 +1183,12 @@ BAD_OPTIONS = [  # (argv, words in the one error line)
     (["eval", "--controller", "pid", "--suite", "standard", "--only", " , "],
      "--only ' , ' names no suite id"),
     (EVAL + ["--only", ""], "--only needs --suite"),
+    # was accepted (and ignored) unless serve/connect streamed at that speed
+    (["replay", "x.npz", "--speed", "-8", "--resimulate"],
+     "--speed must be a number > 0 (times real time), got -8.0"),
+    (["replay", "x.npz", "--speed", "0"], "--speed must be a number > 0 (times real time), got 0.0"),
+    (["replay", "x.npz", "--speed", "nan"], "--speed must be a number > 0"),
+    (["replay", "x.npz", "--speed", "inf"], "--speed must be a number > 0"),
 ]
 
 

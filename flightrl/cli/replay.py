@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from flightrl.cli.common import CliError, add_rerun_args
 from flightrl.logs import replay as replay_mod
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise CliError(f"--speed must be a number > 0 (times real time), got {args.speed}")
     if str(args.path).endswith(".rrd"):  # a recording, not a flight log: describe it
         if args.rerun in ("serve", "connect") or args.resimulate:
             raise CliError(f"{args.path}: a .rrd recording can only be described here; open "
