@@ -30,8 +30,9 @@ stdin /dev/null, stdout and stderr to files in `<case>`, an address-space limit 
 - its peak RSS (`ru_maxrss` of the child from wait4) is over `--max-rss-gb` (default 2);
 - it ran past the time bound (a case that times out is run once more on its own afterwards,
   and counts as failed only if it times out again);
-- it wrote anything under `<case>` outside its working directory (the `../` paths) or left
-  files in its TMPDIR.
+- it wrote anything under `<case>` outside its working directory (the `../` paths), other
+  than under the output its command line names (`--out ../../out`, `--video`), or left files
+  in its TMPDIR.
 
 The counts come from the outcomes, and every failure is written with a command line that
 reproduces it. Train cases use a tiny config (`tiny.toml`: 1 env, 8 hidden units) and at most
@@ -582,6 +583,28 @@ def _tree(path: Path, skip: Path) -> set[str]:
     return out
 
 
+OUTPUT_FLAGS = ("--out", "--video")  # the options that name where a command writes
+
+
+def named_outside(argv: list[str], case: Path, work: Path) -> list[str]:
+    """The paths under `case` but outside `work` that `argv` names as its output itself
+    (`--out ../../out`, `--video=../v.gif`): what a case writes there was asked for (relative
+    to `case`)."""
+    out = []
+    for i, tok in enumerate(argv):
+        flag, eq, value = tok.partition("=")
+        if flag not in OUTPUT_FLAGS:
+            continue
+        piece = value if eq else (argv[i + 1] if i + 1 < len(argv) else "")
+        if not piece or "\n" in piece:
+            continue
+        rel = os.path.relpath(os.path.normpath(work / piece), case)
+        inside_case = rel != "." and not rel.startswith("..") and not os.path.isabs(rel)
+        if inside_case and not (case / rel).resolve().is_relative_to(work.resolve()):
+            out.append(rel)
+    return out
+
+
 def check_stderr(rc: int | None, err: str) -> list[str]:
     """The CLI contract's problems with an exit code and its stderr."""
     problems = []
@@ -631,7 +654,9 @@ def _verdict(index: int, argv: list[str], case: Path, work: Path, before: set[st
     after = _tree(case, work)
     new = sorted(after - before - {"stdout", "stderr"})
     library = [p for p in new if LIBRARY_TEMP.fullmatch(p)]
-    outside = [p for p in new if p not in library]
+    asked = named_outside(argv, case, work)
+    outside = [p for p in new if p not in library
+               and not any(p == a or p.startswith(a + "/") for a in asked)]
     if outside:
         problems.append("wrote outside its working directory: " + ", ".join(outside[:5]))
     shutil.rmtree(case, ignore_errors=True)

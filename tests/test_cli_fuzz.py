@@ -133,6 +133,10 @@ def _fake_cli(argv: list[str]) -> int:
     if what == "escape":
         Path("../../escaped.txt").write_text("x")
         return 0
+    if what == "asked":  # --out ../../o: written where the command line says
+        Path(argv[2]).mkdir()
+        (Path(argv[2]) / "f.txt").write_text("x")
+        return 0
     raise AssertionError(what)
 
 
@@ -142,12 +146,13 @@ def test_forked_runner_bounds_and_checks_each_case(tmp_path):
     names = ["ok", "refuse", "raise", "exit3", "grow", "huge", "sleep", "escape"]
     reported = []
     _RSS_BOUND_GB[0] = _status_gb("VmRSS") + 0.2
-    results = bench.run_cases_forked(list(enumerate([[n] for n in names])), fixtures, tmp_path,
+    argvs = [[n] for n in names] + [["asked", "--out", "../../o"]]
+    results = bench.run_cases_forked(list(enumerate(argvs)), fixtures, tmp_path,
                                      timeout=3, rlimit_gb=_RSS_BOUND_GB[0] + 1,
                                      max_rss_gb=_RSS_BOUND_GB[0],
                                      target=_fake_cli, on_result=reported.append)
     by = {r.argv[0]: r for r in results}
-    assert sorted(by) == sorted(names)
+    assert sorted(by) == sorted(names + ["asked"])
     assert by["ok"].ok and by["ok"].rc == 0
     assert by["refuse"].ok and by["refuse"].rc == 2
     assert by["raise"].rc == 1 and "traceback on stderr" in by["raise"].problems
@@ -158,6 +163,7 @@ def test_forked_runner_bounds_and_checks_each_case(tmp_path):
     assert by["sleep"].timed_out and by["sleep"].wall_s < 10
     assert any(p.startswith("wrote outside its working directory: d1/escaped.txt")
                for p in by["escape"].problems)
+    assert by["asked"].ok, by["asked"].problems
     assert not any(tmp_path.glob("c*")), "case directories are removed"
     assert reported == results
 
