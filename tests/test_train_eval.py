@@ -11,9 +11,10 @@ import torch
 from flightrl.agents.networks import make_actor
 from flightrl.cli import main
 from flightrl.evaluation.runner import evaluate, evaluate_lockstep
-from flightrl.training import offpolicy
+from flightrl.training import evaluator, offpolicy
+from flightrl.training.evaluator import evaluate_actor
 from flightrl.training.loop import EvalResult, StopAtBar
-from flightrl.training.offpolicy import evaluate_actor, resolve_config
+from flightrl.training.offpolicy import resolve_config
 
 RUN = """
 [train]
@@ -85,13 +86,21 @@ def test_episodes_that_end_at_different_steps_each_get_their_own_log():
     assert len(set(steps)) > 1 and max(steps) == 150  # 3 s at 50 Hz for the survivors
 
 
-def test_the_online_actor_scores_the_same_in_the_collector_process(tmp_path):
-    in_worker = _evals(_train(tmp_path, "worker", workers=1))
-    here = _evals(_train(tmp_path, "here", workers=0))
-    assert [r["step"] for r in in_worker] == [500, 500, 1000, 1000]
-    for a, b in zip(in_worker, here, strict=True):
-        assert a["actor"] == b["actor"]
-        assert a["pos_rmse_m"] == pytest.approx(b["pos_rmse_m"], rel=1e-6)
+def test_rounds_in_the_evaluation_process_score_as_rounds_in_the_trainer(tmp_path):
+    background = _train(tmp_path, "background", workers=1)
+    here = _train(tmp_path, "here", workers=0, extra="eval_async = false")
+    a, b = _evals(background), _evals(here)
+    assert [(r["step"], r["actor"]) for r in a] == [(500, "online"), (500, "target"),
+                                                   (1000, "online"), (1000, "target")]
+    for x, y in zip(a, b, strict=True):
+        assert (x["step"], x["actor"]) == (y["step"], y["actor"])
+        assert x["pos_rmse_m"] == pytest.approx(y["pos_rmse_m"], rel=1e-6)
+    # policy.pt holds the actor as it was at the evaluated step, not as it was when the
+    # round came back: the same weights as the run that evaluated in the trainer
+    p, q = torch.load(background / "policy.pt"), torch.load(here / "policy.pt")
+    assert p["extra"]["step"] == q["extra"]["step"]
+    for k in p["state_dict"]:
+        torch.testing.assert_close(p["state_dict"][k], q["state_dict"][k])
 
 
 def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
@@ -108,25 +117,35 @@ def test_evaluation_by_time_adds_rounds_between_the_step_cadence(tmp_path):
     assert all(0 < s < 1000 for s in steps[:-1])
 
 
-def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, monkeypatch):
-    # The evaluation is the real one with its RMSE scaled by 1/100 from the second round on
-    # (the first round's actors are too young to be at a bar): the run must end at that round.
-    real, rounds = offpolicy.evaluate_actor, []
+def _scaled_after_first_round(monkeypatch, module) -> None:
+    """The real evaluation, its RMSE scaled by 1/100 and no crash from the second round on
+    (the first round's actors are too young to be at any bar)."""
+    real, calls = module.evaluate_actor, []
 
     def scaled(actor, *args):
         ev = real(actor, *args)
-        rounds.append(ev)
-        if len(rounds) > 2:
+        calls.append(1)
+        if len(calls) > 2:
             ev = {**ev, "crash_rate": 0.0, "pos_rmse_m": ev["pos_rmse_m"] / 100}
         return ev
 
-    monkeypatch.setattr(offpolicy, "evaluate_actor", scaled)
-    run = _train(tmp_path, "bar", steps=5000, workers=0, eval_every=500, flags=("--until-bar",))
-    rows = _evals(run)
-    assert [r["step"] for r in rows] == [500, 500, 1000, 1000] and len(rounds) == 4
+    monkeypatch.setattr(module, "evaluate_actor", scaled)
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, monkeypatch,
+                                                            background):
+    # In the background the patched function is the forked evaluation process's.
+    _scaled_after_first_round(monkeypatch, evaluator if background else offpolicy)
+    run = _train(tmp_path, "bar", steps=5000, workers=1 if background else 0, eval_every=500,
+                 extra="" if background else "eval_async = false", flags=("--until-bar",))
+    steps = [r["step"] for r in _evals(run)]
     assert "at the bar (no crash, pos RMSE <= 0.1 m) at step 1000" in capsys.readouterr().err
-    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
-    assert ckpt["step"] == 1000  # stopped there, with a final checkpoint
+    last = torch.load(run / "checkpoints" / "last.pt", weights_only=False)["step"]
+    if background:  # the round of step 1000 comes back while the run goes on
+        assert steps[:4] == [500, 500, 1000, 1000] and 1000 < last <= 1500
+    else:
+        assert steps == [500, 500, 1000, 1000] and last == 1000
     assert resolve_config(str(run / "config.toml")).train.stop_at_bar
 
 

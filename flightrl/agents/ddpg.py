@@ -564,15 +564,19 @@ class DDPG(UpdateSchedule):
             "activation": self.cfg.activation,
         }
 
-    def save_policy(self, path: str | os.PathLike, extra: dict | None = None, target: bool = False) -> None:
+    def save_policy(self, path: str | os.PathLike, extra: dict | None = None, target: bool = False,
+                    weights: dict[str, torch.Tensor] | None = None) -> None:
         """Write a small ``policy.pt`` (actor weights + spec + ``extra``) atomically.
 
         ``target=True`` exports the Polyak-averaged target actor instead of the online one: an
-        exponential moving average of the policy, often steadier. ``extra`` must hold only
-        tensors and plain python types, so the file loads with ``torch.load(weights_only=True)``.
+        exponential moving average of the policy, often steadier. ``weights``: an actor state
+        dict to write instead (e.g. the actor as it was at an earlier step). ``extra`` must hold
+        only tensors and plain python types, so the file loads with ``torch.load(weights_only=True)``.
         """
-        actor = self.actor_target if target else self.actor
-        weights = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}
+        if weights is None:
+            actor = self.actor_target if target else self.actor
+            weights = actor.state_dict()
+        weights = {k: v.detach().cpu().clone() for k, v in weights.items()}
         atomic.torch_save(payload(self.actor_spec(), weights, extra), path)
 
 

@@ -108,9 +108,6 @@ def _serve(conn, make_envs: Callable[[list], WorkerVectorEnv], agent: DDPG, buff
             return steps.envs.call(data[0], *data[1])
         if cmd == "drain_reward_terms":
             return steps.drain_reward_terms()
-        if cmd == "run":
-            fn, args = data
-            return fn(actor, *args)
         return agent.explore_rng.bit_generator.state, agent.noise.state_dict()  # "explore_state"
 
     serve(conn, lambda: _Steps(make_envs([conn]), agent, buffer), handle, parent_ends)
@@ -205,25 +202,10 @@ class Collector:
             return self._request(("drain_reward_terms", None))
         return self._steps.drain_reward_terms()
 
-    def run_async(self, fn: Callable, *args) -> None:
-        """Begin ``fn(actor, *args)`` with a copy of the actor as it is now, in the collector
-        process (between steps it is idle: e.g. an evaluation runs there while this process
-        runs another); :meth:`run_result` returns its result. ``fn`` must be a module-level
-        function. Collecting in this process, it runs at :meth:`run_result`, here."""
-        if self.in_worker:
-            with torch.no_grad():
-                torch._foreach_copy_(*self._publish)
-            self._worker.conn.send(("run", (fn, args)))
-        else:
-            self._pending = (fn, copy.deepcopy(self.agent.actor).requires_grad_(False), args)
-
-    def run_result(self):
-        """The result of the call begun by :meth:`run_async`."""
-        if self.in_worker:
-            return self._request(None)
-        fn, actor, args = self._pending
-        self._pending = None
-        return fn(actor, *args)
+    def connections(self) -> list:
+        """This process's pipe ends to the collector process (none when collecting here): a
+        process forked later must close them, so that the collector sees the trainer go."""
+        return [self._worker.conn] if self._worker is not None else []
 
     def sync_agent(self) -> None:
         """Bring the worker's exploration state (generator, OU noise) into ``agent``, so that

@@ -270,6 +270,9 @@ class DiscreteTrainer:
     def final_eval(self, stopped: bool) -> bool:
         return False  # the loop evaluated at the last step
 
+    def poll_evals(self, wait: bool) -> list:
+        return []  # every round is evaluated in the loop
+
     # -------------------------------------------------------------------------------- pieces
     def _eval_round(self, step: int, plan_q) -> dict:
         cfg, t, agent = self.cfg, self.cfg.train, self.agent

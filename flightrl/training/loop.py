@@ -331,8 +331,13 @@ class Task(Protocol):
     def train_row(self, step: int) -> dict:
         """The values of the "train" metrics row at `step`."""
 
-    def evaluate(self, step: int) -> EvalResult:
-        """Evaluate (and keep the policy files); write its own "eval" rows to `loop.log`."""
+    def evaluate(self, step: int) -> EvalResult | None:
+        """Evaluate (and keep the policy files); write its own "eval" rows to `loop.log`. None:
+        the round goes on in the background, and `poll_evals` returns it when it is done."""
+
+    def poll_evals(self, wait: bool) -> list[tuple[int, EvalResult]]:
+        """The background rounds finished since the last call, as (step, result); `wait`:
+        block for the one in flight."""
 
     def checkpoint(self, step: int) -> None:
         """Write everything a resume needs."""
@@ -445,14 +450,24 @@ class RunLoop:
             self.stopped_by_hook = True
         return self.stopped_by_hook
 
-    def evaluate(self, task: Task, step: int) -> EvalResult:
-        """`task.evaluate(step)`, then every hook's `on_eval`."""
+    def evaluate(self, task: Task, step: int) -> EvalResult | None:
+        """`task.evaluate(step)`, then every hook's `on_eval` (None: the round is in flight,
+        `collect_evals` reports it)."""
         result = task.evaluate(step)
+        if result is not None:
+            self._evaluated(step, result)
+        return result
+
+    def collect_evals(self, task: Task, wait: bool = False) -> None:
+        """Report the rounds a task evaluates in the background that have finished."""
+        for step, result in task.poll_evals(wait):
+            self._evaluated(step, result)
+
+    def _evaluated(self, step: int, result: EvalResult) -> None:
         self.last_eval, self.best_score = result.metrics, result.best_score
         self.last_eval_step = step
         for h in self.hooks:
             h.on_eval(step, result)
-        return result
 
     def run(self, task: Task, step: int) -> int:
         """Run `task` from `step` to the cadence's last step (or a stop); then the final
@@ -469,6 +484,7 @@ class RunLoop:
         clean = False
         try:
             while step < c.steps and not self._should_stop():
+                self.collect_evals(task)
                 n = task.advance(step)
                 step += n
                 bar.update(n)
@@ -488,6 +504,7 @@ class RunLoop:
                     self.next_ckpt += c.checkpoint_every
                     task.checkpoint(step)
                     self.log.write("checkpoint", step)
+            self.collect_evals(task, wait=True)
             clean = True
         finally:
             bar.close()

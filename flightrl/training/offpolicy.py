@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing as mp
 import os
 import signal
 import sys
@@ -48,6 +49,7 @@ from flightrl.training.checkpoint import (
 )
 from flightrl.training.collector import Collector
 from flightrl.training.config import load_toml, merge, to_toml
+from flightrl.training.evaluator import EVAL_SEED, AsyncEvaluator, evaluate_actor
 from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.training.offpolicy's before the loop had its module)
     MAX_EVAL_EPISODES,
     MAX_STEPS,
@@ -82,6 +84,7 @@ class TrainSettings:
     buffer_size: int = 1_000_000
     eval_every: int = 10_000
     eval_every_s: float = 0.0  # also evaluate once this many s passed since the last one; 0 = off
+    eval_async: bool = True  # fly evaluation rounds in a process of their own while training goes on
     eval_episodes: int = 5
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
     checkpoint_every: int = 20_000
@@ -256,7 +259,9 @@ class Trainer:
         self.loop: RunLoop | None = None
         self.collector: Collector | None = None
         self._collecting = False
-        self._recorded_step = -1  # the step whose eval episode went to Rerun last
+        self.evaluator: AsyncEvaluator | None = None  # with eval_async, while collecting
+        self._snapshots: dict[int, tuple[dict, float]] = {}  # step -> (actor weights, wall s)
+        self._done: list[tuple[int, EvalResult]] = []  # finished rounds not yet polled
 
     # ------------------------------------------------------------------------------ set-up
     def run(self) -> dict:
@@ -277,6 +282,9 @@ class Trainer:
                                        self.buffer, t.env_workers)
             self._collecting = True
             try:
+                if t.eval_async and "fork" in mp.get_all_start_methods():
+                    self.evaluator = AsyncEvaluator(self.agent.actor_spec(), self._eval_args(),
+                                                    inherited=self.collector.connections())
                 self._apply_curriculum(step)
                 # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
                 self.collector.reset([t.seed * 1_000_003 + step + i for i in range(t.envs)])
@@ -358,32 +366,53 @@ class Trainer:
         self._apply_curriculum(step)
         return row
 
-    def evaluate(self, step: int) -> EvalResult:
+    def evaluate(self, step: int) -> EvalResult | None:
         """Evaluate the online actor and its Polyak-averaged target; keep the better as
         `policy.pt` when it beats the best so far. The round's metrics are the online actor's.
-        While collecting, the online actor flies in the (otherwise idle) collector process and
-        the target here, at the same time."""
-        agent, log = self.agent, self.loop.log
+        While collecting, with `eval_async`, the round flies in the evaluation process and
+        this returns None: `poll_evals` hands it over when it is done (a round still in
+        flight is waited for first)."""
+        actors = {"online": self.agent.actor, "target": self.agent.actor_target}
+        if self.evaluator is not None and self._collecting:
+            self._take(self.evaluator.wait())
+            if self.sink is not None:  # the recording flies the actors as they are now
+                self._record_eval_episode(step)
+            self._snapshots[step] = ({k: _weights(a) for k, a in actors.items()}, self.loop.elapsed())
+            self.evaluator.submit(step, actors)
+            return None
         wall = self.loop.elapsed()
         args = self._eval_args()
-        if self._collecting:
-            self.collector.run_async(evaluate_actor, *args)
-        target = evaluate_actor(agent.actor_target, *args)
-        online = self.collector.run_result() if self._collecting else evaluate_actor(agent.actor, *args)
-        evals = {"online": online, "target": target}
-        for which, ev in evals.items():
-            log.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
-            self._log_eval_event(step, which, ev)
-        if self.sink is not None and step != self._recorded_step:
-            self._recorded_step = step
+        evals = {k: evaluate_actor(a, *args) for k, a in actors.items()}
+        if self.sink is not None:
             self._record_eval_episode(step)
-        agent.save_policy(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]))
+        return self._finish_round(step, wall, {k: _weights(a) for k, a in actors.items()}, evals)
+
+    def poll_evals(self, wait: bool = False) -> list[tuple[int, EvalResult]]:
+        """The evaluation rounds finished since the last call (`wait`: the one in flight too)."""
+        if self.evaluator is not None:
+            self._take(self.evaluator.wait() if wait else self.evaluator.poll())
+        done, self._done = self._done, []
+        return done
+
+    def _take(self, finished: tuple[int, dict] | None) -> None:
+        if finished is not None:
+            step, evals = finished
+            weights, wall = self._snapshots.pop(step)
+            self._done.append((step, self._finish_round(step, wall, weights, evals)))
+
+    def _finish_round(self, step: int, wall: float, weights: dict, evals: dict) -> EvalResult:
+        """Write a round's rows and policy files; `weights` are the actors' at `step`."""
+        for which, ev in evals.items():
+            self.loop.log.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
+            self._log_eval_event(step, which, ev)
+        save = self.agent.save_policy
+        save(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]),
+             weights=weights["online"])
         which = max(evals, key=lambda k: eval_score(evals[k]))
         if eval_score(evals[which]) > self.best:
             self.best = eval_score(evals[which])
-            agent.save_policy(self.run_dir / "policy.pt",
-                              self._policy_extra(step, evals[which], actor=which),
-                              target=which == "target")
+            save(self.run_dir / "policy.pt", self._policy_extra(step, evals[which], actor=which),
+                 weights=weights[which])
         return EvalResult(evals["online"], [evals["online"], evals["target"]], self.best)
 
     def checkpoint(self, step: int) -> None:
@@ -395,7 +424,11 @@ class Trainer:
         return _postfix(row, ev)
 
     def stop(self, clean: bool) -> None:
-        """Close collection; a clean stop first fetches the collector's exploration state."""
+        """Close collection and the evaluation process; a clean stop first fetches the
+        collector's exploration state."""
+        if self.evaluator is not None:
+            self.evaluator.close()
+            self.evaluator = None
         if not self._collecting:
             return
         try:
@@ -516,32 +549,6 @@ class Trainer:
         return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
 
 
-EVAL_SEED = 10_000  # the first seed of the training-time evaluation (the tests use 0 on)
-
-
-def evaluate_actor(actor: torch.nn.Module, manoeuvre: str, episodes: int, aircraft: str,
-                   wind: str, env_overrides: dict, init: dict) -> dict:
-    """Deterministic episodes of `actor` with fixed seeds, by the `flightrl eval` protocol
-    (2 s hover lead-in left out of the metrics), flown side by side with one batched forward
-    pass per step; the summary an "eval" row holds."""
-    from flightrl.evaluation.runner import evaluate_lockstep
-
-    def policy(obs):
-        with torch.inference_mode():
-            return actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-
-    agg = evaluate_lockstep(policy, manoeuvre, episodes=episodes, seed=EVAL_SEED,
-                            aircraft=aircraft, wind=wind, env_overrides=env_overrides,
-                            init=init)["aggregate"]
-    m = agg["metrics"]
-    return {
-        "success_rate": agg["success_rate"], "crash_rate": agg["crash_rate"],
-        "pos_rmse_m": m["pos_rmse_m"]["mean"], "pos_rmse_worst_m": m["pos_rmse_m"]["worst"],
-        "pos_max_m": m["pos_max_m"]["worst"], "att_rms_deg": m["att_rms_deg"]["mean"],
-        "episodes": episodes,
-    }
-
-
 def _postfix(row: dict, ev: dict) -> dict:
     out = {}
     if row.get("ep_return") is not None:
@@ -606,3 +613,7 @@ def is_discrete_algo(config: str | None, resume: str | None, overrides: dict | N
     if algo is None and path and Path(path).is_file():
         algo = algo_of(load_toml(path))
     return isinstance(algo, str) and algo in DISCRETE_ALGOS
+
+
+def _weights(actor: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in actor.state_dict().items()}
