@@ -75,6 +75,7 @@ def test_presets():
     [
         ("tau", 0.0, "tau"),
         ("tau", 1.5, "tau"),
+        ("actor_tau", 0.0, "actor_tau"),
         ("gamma", 1.0, "gamma"),
         ("gamma", -0.1, "gamma"),
         ("activation", "gelu", "activation"),
@@ -214,6 +215,17 @@ def test_polyak_tau_one_copies_exactly_and_general_tau_interpolates():
     polyak_(a, b, 0.25)
     for pa, po, pb in zip(a.parameters(), old, b.parameters(), strict=True):
         torch.testing.assert_close(pa, 0.75 * po + 0.25 * pb)
+
+
+def test_the_actor_target_moves_at_actor_tau_and_the_critic_targets_at_tau():
+    agent = DDPG(OBS, ACT, preset("ddpg", tau=1.0, actor_tau=0.25))
+    actor_target0 = [p.detach().clone() for p in agent.actor_target.parameters()]
+    agent.update(random_batch())
+    for pt, ps in zip(agent.critic_target.parameters(), agent.critic.parameters(), strict=True):
+        assert torch.equal(pt, ps)  # tau 1: a copy
+    for pt, p0, ps in zip(agent.actor_target.parameters(), actor_target0, agent.actor.parameters(),
+                          strict=True):
+        torch.testing.assert_close(pt, 0.75 * p0 + 0.25 * ps)
 
 
 def test_policy_delay_updates_actor_and_targets_every_other_step():

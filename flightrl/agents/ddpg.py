@@ -71,6 +71,9 @@ class DDPGConfig:
     batch_size: int = 256
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate: phi' <- (1 - tau) phi' + tau phi
+    # The actor target's own rate (None = tau): fast critic targets carry values back sooner,
+    # while a slow actor target stays a smooth policy to act with in the TD target and to keep.
+    actor_tau: float | None = None
     loss: str = "mse"  # mse | huber
     huber_delta: float = 1.0
     max_grad_norm: float | None = None  # clip both actor and critic gradients; None = off
@@ -152,6 +155,7 @@ class DDPGConfig:
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (0.0 <= self.gamma < 1.0, "gamma must be in [0, 1)"),
             (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
+            (self.actor_tau is None or 0.0 < self.actor_tau <= 1.0, "actor_tau must be in (0, 1]"),
             (self.loss in ("mse", "huber"), "loss must be 'mse' or 'huber'"),
             (self.huber_delta > 0, "huber_delta must be > 0"),
             (
@@ -317,6 +321,7 @@ class DDPG(UpdateSchedule):
             (list(self.actor_target.parameters()), list(self.actor.parameters())),
             (list(self.critic_target.parameters()), list(self.critic.parameters())),
         ]
+        self._polyak_rates = (cfg.tau if cfg.actor_tau is None else cfg.actor_tau, cfg.tau)
 
         self.gen = torch.Generator(device=self.device).manual_seed(seed)
         explore_seed, sample_seed = np.random.SeedSequence(seed).spawn(2)
@@ -445,8 +450,8 @@ class DDPG(UpdateSchedule):
 
         if self.n_updates % cfg.policy_delay == 0:
             self._actor_loss = self._actor_step(batch.obs, batch.next_obs)
-            for target, source in self._polyak_pairs:
-                polyak_(target, source, cfg.tau)
+            for (target, source), tau in zip(self._polyak_pairs, self._polyak_rates, strict=True):
+                polyak_(target, source, tau)
 
         self.last_td_abs = td.abs().mean(0) if cfg.prioritized else None
         actor_loss, weights = self._actor_loss, batch.weights
