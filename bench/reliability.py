@@ -18,11 +18,12 @@ their flags and spec strings: manoeuvre specs (`circle:radius=...`), winds (`ste
 empty and garbage files where a policy, trajectory, config or flight log is expected. The
 bench imports the CLI once (torch, numpy, JSBSim: `PRELOAD`), then forks one child per case
 (`--mode fork`, the default; `--mode subprocess` runs each as a fresh `python -m flightrl.cli
-ARGV` instead, an import of torch each). Each child has its own session, its working
-directory a fresh `<case>/d1/d2/w` holding the fixture files it names, TMPDIR `<case>/tmp`,
-stdin /dev/null, stdout and stderr to files in `<case>`, an address-space limit (RLIMIT_AS,
-`--rlimit-gb`, default 2.5; in fork mode beyond what the bench has mapped when it forks, about
-1 GB of imports a fresh interpreter maps too) and a time bound (`--timeout`). A case fails when:
+ARGV` instead, an import of torch each). Each child leads its own process group (setsid), has
+its working directory a fresh `<case>/d1/d2/w` holding the fixture files it names, TMPDIR
+`<case>/tmp`, stdin /dev/null, stdout and stderr to files in `<case>`, an address-space limit
+(RLIMIT_AS, `--rlimit-gb`, default 2.5; in fork mode beyond what the bench has mapped when it
+forks, about 1 GB of imports a fresh interpreter maps too) and a time bound (`--timeout`). A
+case fails when:
 
 - the exit code is not 0 or 2 (a signal, an abort, exit 1 from an escaped exception);
 - stderr contains "Traceback";
@@ -621,7 +622,7 @@ def check_stderr(rc: int | None, err: str) -> list[str]:
 
 # What torch and onnxruntime themselves leave in the temp directory, one per user (not per
 # run): torch's compile cache folder (made when an optimiser is built) and onnxruntime's
-# session file. Counted in the report, not failures.
+# `.ses` file. Counted in the report, not failures.
 LIBRARY_TEMP = re.compile(r"tmp/(torchinductor_[^/]+|\.ses)")
 
 
@@ -694,7 +695,7 @@ def run_case(index: int, argv: list[str], fixtures: Path, base: Path, timeout: f
             time.sleep(0.05)
         wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here: tell Popen
-    _kill_group(proc.pid, grace=0)  # anything the case left running in its session
+    _kill_group(proc.pid, grace=0)  # anything the case left running in its process group
     return _verdict(index, argv, case, work, before, proc.returncode, wall, usage, timed_out,
                     timeout, max_rss_gb)
 
@@ -730,10 +731,11 @@ def _cli_main(argv: list[str]) -> int | None:
 
 
 def _child(argv: list[str], case: Path, work: Path, tmp: Path, limit: int, target) -> None:
-    """In the forked child: its own session, the address-space limit, cwd `work`, TMPDIR
-    `tmp`, stdin /dev/null, stdout and stderr to files in `case`; then `target(argv)` as the
-    `flightrl` entry point runs it (an escaped exception: its traceback and exit code 1;
-    SystemExit: its code), the atexit handlers, and `os._exit`. Never returns."""
+    """In the forked child: its own process group (setsid), the address-space limit, cwd
+    `work`, TMPDIR `tmp`, stdin /dev/null, stdout and stderr to files in `case`; then
+    `target(argv)` as the `flightrl` entry point runs it (an escaped exception: its traceback
+    and exit code 1; SystemExit: its code), the atexit handlers, and `os._exit`. Never
+    returns."""
     code = 70
     try:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the bench's own handler
@@ -798,9 +800,10 @@ def run_cases_forked(cases: list[tuple[int, list[str]]], fixtures: Path, base: P
                      on_result=None, should_stop=None, target=None) -> list[Result]:
     """Run each `(index, argv)` of `cases` in a child forked from this process, `workers` at a
     time, in a fresh directory under `base` (see `_child`); check each as `run_case` does. The
-    exit status and peak RSS come from wait4; a case past `timeout` has its session killed. Its
-    address space (RLIMIT_AS) may grow by `rlimit_gb` beyond what this process has mapped when
-    it forks (the imports the child starts with: a fresh interpreter maps them too).
+    exit status and peak RSS come from wait4; a case past `timeout` has its process group
+    killed. Its address space (RLIMIT_AS) may grow by `rlimit_gb` beyond what this process has
+    mapped when it forks (the imports the child starts with: a fresh interpreter maps them
+    too).
     `on_result(result)` is called as each ends; `should_stop()` is asked before each start.
     `target(argv)` runs the command (default: `flightrl.cli.main`); call `preload()` first."""
     target = target or _cli_main
@@ -837,7 +840,7 @@ def run_cases_forked(cases: list[tuple[int, list[str]]], fixtures: Path, base: P
                 _, status, usage = os.wait4(pid, 0)
             index, argv, case, work, before, t0 = running.pop(pid)
             wall = time.perf_counter() - t0
-            _kill_group(pid, grace=0)  # anything the case left running in its session
+            _kill_group(pid, grace=0)  # anything the case left running in its process group
             r = _verdict(index, argv, case, work, before, os.waitstatus_to_exitcode(status), wall,
                          usage, timed_out, timeout, max_rss_gb)
             results.append(r)
@@ -851,7 +854,7 @@ def run_cases_forked(cases: list[tuple[int, list[str]]], fixtures: Path, base: P
 
 
 def _kill_group(pid: int, grace: float = 3.0) -> None:
-    """SIGTERM the case's session (a clean stop), then SIGKILL what is left."""
+    """SIGTERM the case's process group (a clean stop), then SIGKILL what is left."""
     try:
         os.killpg(pid, signal.SIGTERM)
     except ProcessLookupError:
@@ -1031,7 +1034,7 @@ def write_md(path: Path, args, tables: dict | None, lengths: dict | None, result
                   "train), onnxruntime its `.ses` file at every ONNX export.", ""]
     if args.mode == "fork":
         lines += ["Each case is a child forked from the bench after it has imported the CLI (torch, "
-                  "numpy, JSBSim: `PRELOAD`), in its own session, working directory and TMPDIR. "
+                  "numpy, JSBSim: `PRELOAD`), in its own process group, working directory and TMPDIR. "
                   "Peak RSS is the child's `ru_maxrss` from wait4; it includes the "
                   f"{args.parent_rss_mb:.0f} MB the bench had resident when it forked.", ""]
     else:

@@ -184,11 +184,11 @@ def test_forked_child_runs_in_its_own_directories(tmp_path):
                                       rlimit_gb=4, max_rss_gb=4, target=where)
     finally:
         del os.environ["CHECK_OUT"]
-    cwd, tmp, stdin, own_session = (tmp_path / "where.txt").read_text().splitlines()
+    cwd, tmp, stdin, own_group = (tmp_path / "where.txt").read_text().splitlines()
     assert r.ok, r.problems
     assert cwd == str(tmp_path / "runs" / "c00007" / "d1" / "d2" / "w")
     assert tmp == str(tmp_path / "runs" / "c00007" / "tmp")
-    assert stdin == "''" and own_session == "True"
+    assert stdin == "''" and own_group == "True"
 
 
 def _status_gb(key: str) -> float:
