@@ -75,7 +75,7 @@ def test_presets():
     [
         ("tau", 0.0, "tau"),
         ("tau", 1.5, "tau"),
-        ("actor_tau", 0.0, "actor_tau"),
+        ("actor_tau", -0.1, "actor_tau"),
         ("gamma", 1.0, "gamma"),
         ("gamma", -0.1, "gamma"),
         ("activation", "gelu", "activation"),

@@ -193,7 +193,7 @@ def test_caps_and_attitude_lookahead_train_and_evaluate(tmp_path):
     assert resolve_config(str(run / "config.toml")).agent.caps_temporal == 0.5
     policy = load_policy(run / "policy.pt")
     assert policy.extra["env"]["lookahead_att"] is True
-    assert policy.extra["obs_layout"][-1] == ["att_lookahead", 43, 73]
+    assert ["att_lookahead", 43, 73] in policy.extra["obs_layout"]
     out = tmp_path / "eval"
     assert main(["eval", "--policy", str(run / "policy.pt"), "--manoeuvre", "flip:n=1",
                  "--episodes", "1", "--out", str(out)]) == 0

@@ -71,9 +71,9 @@ class DDPGConfig:
     batch_size: int = 256
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate: phi' <- (1 - tau) phi' + tau phi
-    # The actor target's own rate (None = tau): fast critic targets carry values back sooner,
+    # The actor target's own rate (0 = tau): fast critic targets carry values back sooner,
     # while a slow actor target stays a smooth policy to act with in the TD target and to keep.
-    actor_tau: float | None = None
+    actor_tau: float = 0.0  # 0 = tau
     loss: str = "mse"  # mse | huber
     huber_delta: float = 1.0
     max_grad_norm: float | None = None  # clip both actor and critic gradients; None = off
@@ -155,7 +155,7 @@ class DDPGConfig:
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (0.0 <= self.gamma < 1.0, "gamma must be in [0, 1)"),
             (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
-            (self.actor_tau is None or 0.0 < self.actor_tau <= 1.0, "actor_tau must be in (0, 1]"),
+            (0.0 <= self.actor_tau <= 1.0, "actor_tau must be in [0, 1] (0 = tau)"),
             (self.loss in ("mse", "huber"), "loss must be 'mse' or 'huber'"),
             (self.huber_delta > 0, "huber_delta must be > 0"),
             (
@@ -321,7 +321,7 @@ class DDPG(UpdateSchedule):
             (list(self.actor_target.parameters()), list(self.actor.parameters())),
             (list(self.critic_target.parameters()), list(self.critic.parameters())),
         ]
-        self._polyak_rates = (cfg.tau if cfg.actor_tau is None else cfg.actor_tau, cfg.tau)
+        self._polyak_rates = (cfg.actor_tau or cfg.tau, cfg.tau)
 
         self.gen = torch.Generator(device=self.device).manual_seed(seed)
         explore_seed, sample_seed = np.random.SeedSequence(seed).spawn(2)

@@ -141,24 +141,34 @@ class TrainConfig:
     agent: DDPGConfig = field(default_factory=DDPGConfig)
 
 
-# The embedded default: quadrotor hover from 1 m / 15 deg offsets.
+# The embedded default: quadrotor hover from 1 m / 15 deg offsets, tuned to reach the hover bar
+# in few gradient updates (bench/results/training.md, "Hover in seconds"):
+# - a quarter of an update per env step, from 8 envs with the physics at 500 Hz (hover flies
+#   the same at 500 Hz as at 1 kHz), batch 128, learning from step 2k;
+# - fast critic targets (tau 0.02): the value of staying up travels back 4x sooner, and the
+#   first crash-free evaluation comes after ~6k updates instead of ~19k; the actor target stays
+#   slow (actor_tau 0.005), a smooth policy to bootstrap from and to keep;
+# - centimetres made visible: the fine position error tanh(e / 5 cm) in the observation and the
+#   position weight of the reward raised from 2 to 10 over the 30k-step offset curriculum.
+# Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
+# blurs the critic so much that the policy never gets precise. Layer norm in the critics keeps
+# the policy from collapsing between evaluations. The shipped policies were trained with the
+# slower schedule in configs/base-utd1.toml, which their configs extend.
 DEFAULT_CONFIG = TrainConfig(
-    train=TrainSettings(run="quad-hover", algo="td3", steps=150_000, envs=2, eval_every=10_000,
-                        eval_episodes=8, curriculum_start=0.3, curriculum_steps=80_000),
+    train=TrainSettings(run="quad-hover", algo="td3", steps=100_000, envs=8, eval_every=4_000,
+                        eval_episodes=8, curriculum_start=0.3, curriculum_steps=30_000,
+                        curriculum_pos_weight=10.0),
     env=EnvConfig(
-        aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5,
-        init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
+        aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5, sim_hz=500.0,
+        fine_scale=0.05, init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
         reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.1,
                              smooth=0.5, crash_penalty=10.0, cost_cap=1.0),
     ),
-    # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
-    # blurs the critic so much that the policy never gets precise.
-    # Layer norm in the critics keeps the policy from collapsing between evaluations.
-    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, batch_size=256, actor_lr=3e-4,
-                     critic_lr=1e-3, gamma=0.99, tau=0.005, learning_starts=5_000, loss="huber",
-                     target_noise=0.05, target_noise_clip=0.1,
-                     sigma_init=0.1, sigma_final=0.02, sigma_schedule="linear",
-                     sigma_steps=100_000),
+    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, batch_size=128, actor_lr=1e-3,
+                     critic_lr=1e-3, gamma=0.99, tau=0.02, actor_tau=0.005, gradient_steps=0.25,
+                     learning_starts=2_000, loss="huber", target_noise=0.05,
+                     target_noise_clip=0.1, sigma_init=0.1, sigma_final=0.02,
+                     sigma_schedule="linear", sigma_steps=40_000),
 )
 
 
