@@ -23,8 +23,6 @@ import warnings
 from array import array
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline, CubicSpline, PchipInterpolator
-from scipy.spatial.transform import Rotation, RotationSpline
 
 from flightrl import atomic
 from flightrl.frames import quat_to_euler
@@ -61,6 +59,10 @@ class CsvReference(Reference):
         rates: np.ndarray | None = None,
         path: str = "<memory>",
     ):
+        # scipy is imported here, not at the top: it costs ~0.5 s, and most runs read no CSV
+        from scipy.interpolate import CubicHermiteSpline, CubicSpline, PchipInterpolator
+        from scipy.spatial.transform import Rotation, RotationSpline
+
         self.path = path
         t = np.asarray(t, dtype=float)
         if t.ndim != 1 or len(t) < 2 or t[0] != 0.0 or np.any(np.diff(t) <= 0):

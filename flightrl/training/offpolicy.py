@@ -144,7 +144,7 @@ class TrainConfig:
 # The embedded default: quadrotor hover from 1 m / 15 deg offsets, tuned to reach the hover bar
 # in few gradient updates (bench/results/training.md, "Hover in seconds"):
 # - a quarter of an update per env step, from 8 envs with the physics at 500 Hz (hover flies
-#   the same at 500 Hz as at 1 kHz), batch 128, learning from step 2k;
+#   the same at 500 Hz as at 1 kHz), batch 64 (a cheap update), learning from step 2k;
 # - fast critic targets (tau 0.02): the value of staying up travels back 4x sooner, and the
 #   first crash-free evaluation comes after ~6k updates instead of ~19k; the actor target stays
 #   slow (actor_tau 0.005), a smooth policy to bootstrap from and to keep;
@@ -164,7 +164,7 @@ DEFAULT_CONFIG = TrainConfig(
         reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.1,
                              smooth=0.5, crash_penalty=10.0, cost_cap=1.0),
     ),
-    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, batch_size=128, actor_lr=1e-3,
+    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, batch_size=64, actor_lr=1e-3,
                      critic_lr=1e-3, gamma=0.99, tau=0.02, actor_tau=0.005, gradient_steps=0.25,
                      learning_starts=2_000, loss="huber", target_noise=0.05,
                      target_noise_clip=0.1, sigma_init=0.1, sigma_final=0.02,
