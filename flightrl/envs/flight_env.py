@@ -506,7 +506,8 @@ class FlightEnv(gym.Env):
     def _load_events(self) -> None:
         """The reference's events as (agent step, property, node, value), in time order."""
         out = []
-        for t, prop, value in self.reference.events():
+        events = getattr(self.reference, "events", None)  # a ReferenceDistribution has none
+        for t, prop, value in (events() if events is not None else []):
             try:
                 node = self.sim.node(prop)
             except KeyError:
