@@ -110,11 +110,11 @@ def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
 
 
 def test_evaluation_by_time_adds_rounds_between_the_step_cadence(tmp_path):
-    rows = _evals(_train(tmp_path, "timed", steps=1000, eval_every=100_000,
-                         extra="eval_every_s = 0.5"))
+    rows = _evals(_train(tmp_path, "timed", steps=2000, eval_every=100_000,
+                         extra="eval_every_s = 0.2\neval_async = false"))
     steps = sorted({r["step"] for r in rows})
-    assert len(steps) >= 3 and steps[-1] == 1000  # timed rounds, then the final evaluation
-    assert all(0 < s < 1000 for s in steps[:-1])
+    assert len(steps) >= 3 and steps[-1] == 2000  # timed rounds, then the final evaluation
+    assert all(0 < s < 2000 for s in steps[:-1])
 
 
 def _scaled_after_first_round(monkeypatch, module) -> None:

@@ -560,6 +560,9 @@ def run_trial(spec: dict, report=None) -> dict:
         cfg = resolve_config(spec["base"], overrides)
         if run_dir.is_dir():  # an attempt killed before its first checkpoint: nothing to keep
             shutil.rmtree(run_dir)
+    # A trial evaluates in its own process (no evaluation process forked from a Ray worker),
+    # so that it stops at the very step its bar round was flown at.
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_async=False))
     reporter = TrialReporter(spec["bar"], spec["stop_at_bar"], report)
     summary = Trainer(cfg, run_dir, resume=resume, progress=False, hooks=[reporter]).run()
     status = "bar" if reporter.reached_bar and spec["stop_at_bar"] else "finished"
