@@ -204,8 +204,8 @@ def test_caps_and_attitude_lookahead_train_and_evaluate(tmp_path):
 
 @pytest.mark.slow
 def test_default_training_reaches_the_hover_bar(tmp_path):
-    """The hover bar: the default `flightrl train` (seed 0, 100k of its 150k steps; the runs in
-    bench/results/training.md reached the bar at 30k-80k) gives a policy.pt with position RMSE
+    """The hover bar: the default `flightrl train` (seed 0, its whole 100k steps; the seeds in
+    bench/results/time_to_bar.md reached the bar at 28k-64k) gives a policy.pt with position RMSE
     <= 0.10 m and no crash over 20 episodes from random 1 m / 15 deg offsets, by `flightrl eval`."""
     cfg = tmp_path / "logdir.toml"  # the embedded default, only written under tmp_path
     cfg.write_text(f'[train]\nlogdir = "{tmp_path / "logs"}"\n')
