@@ -438,17 +438,23 @@ sys.exit(main(["train", "--config", cfg, "--no-progress"]))
 
 
 # ------------------------------------------------------------------------------- quiet exits
+def _spawn_until_the_run_line(cfg: Path, run: str) -> tuple[subprocess.Popen, list[str]]:
+    """`flightrl train` in a child, read up to its "run ..." line (the collector starts next)."""
+    proc = _spawn("--config", str(cfg), "--run", run)
+    lines: list[str] = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("run "):
+            break
+    return proc, lines
+
+
 def test_a_double_ctrl_c_during_start_up_exits_quietly(tmp_path):
     """Two SIGINTs 50 ms apart while the collector starts (just after the "run ..." line):
     the second used to land in an exit handler and print a KeyboardInterrupt traceback."""
     cfg = _config(tmp_path, steps=200_000)
     for attempt in range(3):
-        proc = _spawn("--config", str(cfg), "--run", f"cc{attempt}")
-        lines: list[str] = []
-        for line in proc.stderr:
-            lines.append(line)
-            if line.startswith("run "):
-                break
+        proc, lines = _spawn_until_the_run_line(cfg, f"cc{attempt}")
         proc.send_signal(signal.SIGINT)
         time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
@@ -456,8 +462,6 @@ def test_a_double_ctrl_c_during_start_up_exits_quietly(tmp_path):
         err = "".join(lines) + rest
         assert proc.returncode == 130, err
         assert "Traceback" not in err and "Exception ignored" not in err, err
-
-
 
 
 def test_a_ctrl_c_during_start_up_stops_the_run_at_its_first_step(tmp_path):
@@ -468,12 +472,7 @@ def test_a_ctrl_c_during_start_up_stops_the_run_at_its_first_step(tmp_path):
     cfg = _config(tmp_path, steps=200_000)
     for attempt in range(3):
         run = tmp_path / "logs" / f"s{attempt}"
-        proc = _spawn("--config", str(cfg), "--run", run.name)
-        lines: list[str] = []
-        for line in proc.stderr:
-            lines.append(line)
-            if line.startswith("run "):
-                break
+        proc, lines = _spawn_until_the_run_line(cfg, run.name)
         proc.send_signal(signal.SIGINT)
         _, rest = proc.communicate(timeout=120)
         err = "".join(lines) + rest

@@ -354,6 +354,19 @@ def _evaluate_parallel(agent: Agent, entries: Sequence[SuiteEntry], seeds: range
 
 
 # -------------------------------------------------------------------------------- evaluate
+def _one_entry(manoeuvre_spec: str | os.PathLike | Reference, wind: str, kind: str | None = None,
+               options: Mapping[str, Any] | None = None,
+               entry: str | None = None) -> tuple[SuiteEntry, Reference]:
+    """The suite entry of a single-manoeuvre evaluation, and its reference."""
+    ref = make(manoeuvre_spec)
+    spec = os.fspath(manoeuvre_spec) if isinstance(manoeuvre_spec, os.PathLike) else ref.spec
+    wind = make_wind(wind).spec
+    label = spec if wind == "calm" else f"{spec}, wind {wind}"
+    e = SuiteEntry(entry or entry_id(manoeuvre_spec), spec, label, wind, kind,
+                   dict(options or {}), (kind or kind_of(ref)) not in ("flip", "inverted"))
+    return e, ref
+
+
 def evaluate(policy_or_controller_factory: AgentSource | Agent,
              manoeuvre_spec: str | os.PathLike | Reference,
              episodes: int = DEFAULT_EPISODES, seed: int = 0, aircraft: str = "quadrotor",
@@ -378,12 +391,7 @@ def evaluate(policy_or_controller_factory: AgentSource | Agent,
     episodes, seed = check_episodes(episodes), check_seed(seed)
     check_workers(workers, address, backend)
     agent = resolve_agent(policy_or_controller_factory)
-    ref = make(manoeuvre_spec)
-    spec = os.fspath(manoeuvre_spec) if isinstance(manoeuvre_spec, os.PathLike) else ref.spec
-    wind = make_wind(wind).spec
-    label = spec if wind == "calm" else f"{spec}, wind {wind}"
-    e = SuiteEntry(entry or entry_id(manoeuvre_spec), spec, label, wind, kind,
-                   dict(options or {}), (kind or kind_of(ref)) not in ("flip", "inverted"))
+    e, _ = _one_entry(manoeuvre_spec, wind, kind, options, entry)
     out = Path(out_dir) if out_dir is not None else None
     seeds = range(seed, seed + episodes)
     overrides, bounds = dict(env_overrides or {}), init_bounds(init)
@@ -417,10 +425,7 @@ def evaluate_lockstep(policy: BatchPolicy, manoeuvre_spec: str | Reference,
     as `evaluate`; writes nothing. The trainer's periodic evaluation uses it."""
     episodes, seed = check_episodes(episodes), check_seed(seed)
     agent = resolve_agent(lambda env: policy)
-    ref = make(manoeuvre_spec)
-    wind = make_wind(wind).spec
-    e = SuiteEntry(entry_id(manoeuvre_spec), ref.spec, ref.spec, wind, None, {},
-                   kind_of(ref) not in ("flip", "inverted"))
+    e, ref = _one_entry(manoeuvre_spec, wind)
     seeds = range(seed, seed + episodes)
     overrides, bounds = dict(env_overrides or {}), init_bounds(init)
     t_start = time.perf_counter()

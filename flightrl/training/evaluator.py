@@ -23,7 +23,7 @@ from collections.abc import Mapping
 import torch
 
 from flightrl.agents.networks import make_actor
-from flightrl.training.vector import Worker
+from flightrl.training.vector import Worker, serve
 
 EVAL_SEED = 10_000  # the first seed of the training-time evaluation
 
@@ -75,8 +75,6 @@ class _Rounds:
 
 
 def _serve(conn, spec: Mapping, args: tuple, parent_ends: list) -> None:
-    from flightrl.training.vector import serve
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C and SIGTERM are the trainer's
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
@@ -102,12 +100,11 @@ class AsyncEvaluator:
             self.close()
             raise
 
-    def submit(self, step: int, actors: Mapping[str, torch.nn.Module]) -> None:
-        """Start a round for `actors` ({name: actor}) as they are now; one round at a time."""
+    def submit(self, step: int, weights: Mapping[str, dict]) -> None:
+        """Start a round for the actors with these weights ({name: state dict}, a snapshot that
+        nothing changes meanwhile); one round at a time."""
         if self.in_flight is not None:
             raise RuntimeError(f"an evaluation round (step {self.in_flight}) is still in flight")
-        weights = {name: {k: v.detach().clone() for k, v in a.state_dict().items()}
-                   for name, a in actors.items()}
         try:
             self._worker.conn.send(("eval", (step, weights)))
         except (BrokenPipeError, OSError):

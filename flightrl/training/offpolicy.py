@@ -278,9 +278,8 @@ class Trainer:
         t = self.cfg.train
         cadence = Cadence(t.steps, t.log_every, t.eval_every, t.checkpoint_every,
                           eval_every_s=t.eval_every_s)
-        hooks = list(self.hooks)
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
-                     hooks=hooks, after_signal=self.after_signal) as loop:
+                     hooks=self.hooks, after_signal=self.after_signal) as loop:
             bar = StopAtBar(t.bar_rmse, loop.elapsed)
             if t.stop_at_bar:
                 loop.hooks.append(bar)
@@ -387,15 +386,17 @@ class Trainer:
             self._take(self.evaluator.wait())
             if self.sink is not None:  # the recording flies the actors as they are now
                 self._record_eval_episode(step)
-            self._snapshots[step] = ({k: _weights(a) for k, a in actors.items()}, self.loop.elapsed())
-            self.evaluator.submit(step, actors)
+            weights = {k: {n: v.detach().clone() for n, v in a.state_dict().items()}
+                       for k, a in actors.items()}
+            self._snapshots[step] = (weights, self.loop.elapsed())
+            self.evaluator.submit(step, weights)
             return None
         wall = self.loop.elapsed()
         args = self._eval_args()
         evals = {k: evaluate_actor(a, *args) for k, a in actors.items()}
         if self.sink is not None:
             self._record_eval_episode(step)
-        return self._finish_round(step, wall, {k: _weights(a) for k, a in actors.items()}, evals)
+        return self._finish_round(step, wall, {k: a.state_dict() for k, a in actors.items()}, evals)
 
     def poll_evals(self, wait: bool = False) -> list[tuple[int, EvalResult]]:
         """The evaluation rounds finished since the last call (`wait`: the one in flight too)."""
@@ -623,7 +624,3 @@ def is_discrete_algo(config: str | None, resume: str | None, overrides: dict | N
     if algo is None and path and Path(path).is_file():
         algo = algo_of(load_toml(path))
     return isinstance(algo, str) and algo in DISCRETE_ALGOS
-
-
-def _weights(actor: torch.nn.Module) -> dict[str, torch.Tensor]:
-    return {k: v.detach().clone() for k, v in actor.state_dict().items()}
