@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -312,7 +314,33 @@ def test_fast_adam_matches_torch_adam_bit_for_bit_through_a_checkpoint():
             fast.load_state_dict(state)
     for p, q in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
         assert torch.equal(p, q)
-    assert all(float(fast.state[p]["step"]) == 6 for p in nets[0].parameters())
+    assert fast.steps == 6
+    # the layouts are one: torch's Adam resumes from FastAdam's state and the other way round
+    mine, theirs = fast.state_dict(), ref.state_dict()
+    assert sorted(mine["param_groups"][0]) == sorted(theirs["param_groups"][0])
+    for i, st in theirs["state"].items():
+        assert set(mine["state"][i]) == set(st)
+        assert all(torch.equal(mine["state"][i][k], st[k]) for k in st)
+    ref.load_state_dict(mine)
+    back = FastAdam(nets[0].parameters(), lr=1e-2)
+    back.load_state_dict(theirs)
+    x = torch.randn(64, 5)
+    back.apply(torch.autograd.grad(nets[0](x).square().mean(), list(nets[0].parameters())))
+    ref.zero_grad()
+    nets[1](x).square().mean().backward()
+    ref.step()
+    for p, q in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_building_an_agent_does_not_import_torch_dynamo():
+    """torch.optim's first optimiser imports torch._dynamo (over a second of start-up)."""
+    code = ("import sys\nimport torch\nfrom flightrl.agents.ddpg import DDPG\n"
+            "agent = DDPG(10, 2)\n"
+            "agent.actor_opt.apply([torch.ones_like(p) for p in agent.actor.parameters()])\n"
+            "print('torch._dynamo' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_clip_grad_norm_matches_torch():
@@ -454,8 +482,9 @@ def test_state_dict_round_trip_resumes_identically():
     short_run(seed=3, steps=40, agent=b, start=120, buf=buf_b)
     assert all(torch.equal(x, y) for x, y in zip(params(a), params(b), strict=True))
     for oa, ob in ((a.actor_opt, b.actor_opt), (a.critic_opt, b.critic_opt)):
-        for sa, sb in zip(oa.state.values(), ob.state.values(), strict=True):
-            assert torch.equal(sa["exp_avg"], sb["exp_avg"])
+        sa, sb = oa.state_dict()["state"], ob.state_dict()["state"]
+        assert sa.keys() == sb.keys()
+        assert all(torch.equal(sa[i][k], sb[i][k]) for i in sa for k in sa[i])
 
 
 def agent_buffer_copy(buf: ReplayBuffer) -> ReplayBuffer:

@@ -112,3 +112,31 @@ def test_breeze_draws_a_new_steady_wind_each_reset():
 
 def test_random_references_is_listed_with_its_parameters():
     assert set(RandomReferences.params()) >= {"duration", "curves", "speed", "loops"}
+
+
+def test_a_spinning_curve_keeps_turning_and_starts_and_ends_at_rest():
+    ref = make("random-curve:seed=3,duration=20,ramp=2,yaw_rate=0,spin=-1.2")
+    t = np.linspace(0.0, 20.0, 4001)
+    s = ref.sample(t)
+    heading = np.unwrap(s.yaw)
+    assert heading[-1] == pytest.approx(-1.2 * 16.0, rel=1e-6)  # spin x (duration - 2 ramps)
+    assert np.all(np.diff(heading) <= 1e-12)  # clockwise all the way
+    yaw_rate = np.gradient(heading, t)
+    assert np.abs(yaw_rate[2000] + 1.2) < 0.05  # cruising mid-way
+    assert np.abs(s.rates[[0, -1]]).max() < 1e-6  # at rest at both ends
+    # the path is the spin-free curve's: the spin turns only the heading
+    plain = make("random-curve:seed=3,duration=20,ramp=2,yaw_rate=0").sample(t)
+    assert np.array_equal(plain.pos, s.pos)
+
+
+def test_random_references_spin_some_curves_both_ways():
+    dist = make("random:curves=1,spin=1.5,spins=0.5")
+    rng = np.random.default_rng(0)
+    spins = [float(ref.spin) for ref in (dist.draw(rng) for _ in range(200))]
+    turning = [x for x in spins if x != 0.0]
+    assert 70 < len(turning) < 130
+    assert min(turning) < -0.3 and max(turning) > 0.3 and max(map(abs, turning)) <= 1.5
+    # without spin the stream of draws is the one the library always drew
+    a, b = make("random:curves=1"), make("random:curves=1,spin=0")
+    ra, rb = np.random.default_rng(5), np.random.default_rng(5)
+    assert [a.draw(ra).spec for _ in range(20)] == [b.draw(rb).spec for _ in range(20)]

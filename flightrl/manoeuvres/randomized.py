@@ -21,7 +21,7 @@ from flightrl.manoeuvres.base import Reference, RefSample, wrap_angle
 from flightrl.manoeuvres.flatness import flat_attitude
 from flightrl.manoeuvres.params import Manoeuvre, from_spec, param
 from flightrl.manoeuvres.paths import BarrelRoll, Circle, FigureEight, Helix, PowerLoop
-from flightrl.manoeuvres.profiles import blend_there_and_back
+from flightrl.manoeuvres.profiles import PhaseProfile, blend_there_and_back
 from flightrl.manoeuvres.setpoints import Hover, Step
 
 N_SINES = 3  # sines per axis
@@ -44,6 +44,8 @@ class RandomCurve(Manoeuvre):
     min_period: float = param(3.0, "s", "shortest sine period", low=0.0, strict=True)
     max_period: float = param(15.0, "s", "longest sine period", low=0.0, strict=True)
     ramp: float = param(2.0, "s", "blend from and back to hover", low=0.0, strict=True)
+    spin: float = param(0.0, "rad/s", "cruise rate of a steady heading turn on top (sign: "
+                        "counter-clockwise +; 0 = none)", low=-3.0, high=3.0)
 
     def _setup(self) -> None:
         if self.duration < 2.0 * self.ramp:
@@ -68,6 +70,13 @@ class RandomCurve(Manoeuvre):
         sz = min(common, self.down / max(z_lo, 1e-9), self.up / max(z_hi, 1e-9))
         yaw_rate_peak = np.abs(g[1][:, 3]).max()
         self._scale = np.array([sx, sx, sz, self.yaw_rate / max(yaw_rate_peak, 1e-9)])
+        # The spin: a heading that keeps turning at `spin` rad/s, with min-jerk rate ramps,
+        # from half a ramp in to half a ramp before the end.
+        self._spin = None
+        if self.spin != 0.0:
+            turning = self.duration - 2.0 * self.ramp
+            self._spin = PhaseProfile(abs(self.spin) * turning, abs(self.spin), self.ramp,
+                                      start=self.ramp / 2)
 
     def _raw(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """(value, d/dt, d2/dt2, d3/dt3) of the 4 windowed, scaled channels, each (N, 4)."""
@@ -87,8 +96,13 @@ class RandomCurve(Manoeuvre):
 
     def _sample(self, t: np.ndarray) -> RefSample:
         p, v, a, j = self._raw(t)
-        quat, rates = flat_attitude(a[:, :3], j[:, :3], p[:, 3], v[:, 3])
-        return RefSample(t, p[:, :3], v[:, :3], a[:, :3], quat, rates, wrap_angle(p[:, 3]))
+        yaw, yaw_rate = p[:, 3], v[:, 3]
+        if self._spin is not None:
+            phase, phase_rate, _, _ = self._spin(t)
+            sense = math.copysign(1.0, self.spin)
+            yaw, yaw_rate = yaw + sense * phase, yaw_rate + sense * phase_rate
+        quat, rates = flat_attitude(a[:, :3], j[:, :3], yaw, yaw_rate)
+        return RefSample(t, p[:, :3], v[:, :3], a[:, :3], quat, rates, wrap_angle(yaw))
 
 
 class ReferenceDistribution:
@@ -116,6 +130,12 @@ class RandomReferences(Manoeuvre, ReferenceDistribution):
     loops: float = param(0.15, "", "fraction of power loops and barrel rolls in the library",
                          low=0.0, high=1.0)
     seed: int = param(0, "", "seed of the reference that `sample` gives before any draw", low=0)
+    yaw_rate: float = param(1.0, "rad/s", "highest peak yaw rate of the random curves' heading "
+                            "oscillation", low=0.0, high=3.0)
+    spin: float = param(0.0, "rad/s", "highest rate of a steady heading turn (pirouette) on the "
+                        "random curves; 0 = none", low=0.0, high=3.0)
+    spins: float = param(0.5, "", "fraction of the random curves that spin (with spin > 0)",
+                         low=0.0, high=1.0)
 
     def _setup(self) -> None:
         self._current = self.draw(np.random.default_rng(self.seed))
@@ -128,10 +148,14 @@ class RandomReferences(Manoeuvre, ReferenceDistribution):
         the longer ones (circles, helices) part-way."""
         T = self.duration
         if rng.uniform() < self.curves:
-            return from_spec(RandomCurve, f"random-curve:seed={rng.integers(2**31)},duration={T:g},"
-                        f"speed={_u(rng, 0.5, self.speed):.3f},accel={_u(rng, 2.0, self.accel):.3f},"
-                        f"extent={_u(rng, 0.5, 4.0):.3f},yaw_rate={_u(rng, 0.0, 1.0):.3f},"
-                        f"ramp={min(2.0, T / 4):g}")
+            spec = (f"random-curve:seed={rng.integers(2**31)},duration={T:g},"
+                    f"speed={_u(rng, 0.5, self.speed):.3f},accel={_u(rng, 2.0, self.accel):.3f},"
+                    f"extent={_u(rng, 0.5, 4.0):.3f},yaw_rate={_u(rng, 0.0, self.yaw_rate):.3f},"
+                    f"ramp={min(2.0, T / 4):g}")
+            if self.spin > 0 and rng.uniform() < self.spins:  # no draw without spin: same stream
+                spin = _u(rng, 0.3, max(self.spin, 0.3)) * (1.0 if rng.uniform() < 0.5 else -1.0)
+                spec += f",spin={spin:.3f}"
+            return from_spec(RandomCurve, spec)
         if rng.uniform() < self.loops:
             kind = "power-loop" if rng.uniform() < 0.6 else "barrel-roll"
             spec = (f"{kind}:radius={_u(rng, 1.2, 2.0):.3f},speed={_u(rng, 3.0, 5.0):.3f},"

@@ -16,6 +16,8 @@ from typing import Any
 
 import torch
 
+from flightrl.agents.optim import FastAdam
+
 MAX_COUNTER = 1 << 62  # steps, episodes, updates: far past any run
 
 
@@ -70,7 +72,8 @@ def _check_module(saved: Any, module: torch.nn.Module, key: str, path: Path) -> 
         _check_tensor(saved[name], tensor, f"{key}.{name}", path)
 
 
-def _check_optimizer(saved: Any, opt: torch.optim.Optimizer, key: str, path: Path) -> None:
+def _check_optimizer(saved: Any, opt: Any, key: str, path: Path) -> None:
+    """`opt`: a `torch.optim.Optimizer` or a `FastAdam` (both have `param_groups`)."""
     if not isinstance(saved, Mapping) or not isinstance(saved.get("state"), Mapping) \
             or not isinstance(saved.get("param_groups"), list):
         raise bad(path, f"{key} is not an optimiser's state")
@@ -114,7 +117,7 @@ def check_agent_state(state: Any, agent: Any, path: Path, key: str = "agent") ->
         saved, where = state[name], f"{key}.{name}"
         if isinstance(obj, torch.nn.Module):
             _check_module(saved, obj, where, path)
-        elif isinstance(obj, torch.optim.Optimizer):
+        elif isinstance(obj, (torch.optim.Optimizer, FastAdam)):
             _check_optimizer(saved, obj, where, path)
         elif isinstance(ref, torch.Tensor):
             _check_tensor(saved, ref, where, path)
