@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import subprocess
 import sys
@@ -592,3 +593,17 @@ def test_variants_learn_pendulum(overrides):
         agent = train_pendulum(preset(name, **{**base, **overrides}), steps=8000)
         trained = evaluate(lambda obs, agent=agent: agent.act(obs, deterministic=True))
         assert trained > -600, (name, overrides, trained)
+
+
+def test_learning_rates_decay_linearly_over_their_window_and_the_updates_use_them():
+    cfg = preset("td3", hidden=(32, 32), learning_starts=40, batch_size=16, actor_lr=1e-3,
+                 critic_lr=2e-3, lr_final_scale=0.1, lr_decay_start=60, lr_decay_steps=40)
+    agent, buf = short_run(seed=0, agent=DDPG(OBS, ACT, cfg, seed=0))  # to env step 120
+    assert [agent.lr_scale(s) for s in (0, 60, 80, 100, 500)] == pytest.approx([1, 1, 0.55, 0.1, 0.1])
+    assert agent.actor_opt.param_groups[0]["lr"] == pytest.approx(1e-4)
+    assert agent.critic_opt.param_groups[0]["lr"] == pytest.approx(2e-4)
+    # the same run without the decay ends elsewhere: the rates reached the updates
+    plain, _ = short_run(seed=0, agent=DDPG(OBS, ACT, dataclasses.replace(cfg, lr_final_scale=1.0), seed=0))
+    assert not all(torch.equal(p, q) for p, q in zip(params(agent), params(plain), strict=True))
+    with pytest.raises(ValueError, match="lr_final_scale"):
+        preset("td3", lr_final_scale=0.0)

@@ -68,6 +68,12 @@ class DDPGConfig:
     # optimisation
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
+    # Both learning rates fall linearly to `lr_final_scale` x their value between env steps
+    # `lr_decay_start` and `lr_decay_start + lr_decay_steps` (0 = constant rates): big steps
+    # while learning to fly, small ones to settle on a precise policy.
+    lr_final_scale: float = 1.0
+    lr_decay_start: int = 0
+    lr_decay_steps: int = 0
     batch_size: int = 256
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate: phi' <- (1 - tau) phi' + tau phi
@@ -151,6 +157,11 @@ class DDPGConfig:
             (
                 math.isfinite(self.critic_lr) and self.critic_lr > 0,
                 "critic_lr must be a finite number > 0",
+            ),
+            (0.0 < self.lr_final_scale <= 1.0, "lr_final_scale must be in (0, 1]"),
+            (
+                self.lr_decay_start >= 0 and self.lr_decay_steps >= 0,
+                "lr_decay_start and lr_decay_steps must be >= 0 (env steps)",
             ),
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (0.0 <= self.gamma < 1.0, "gamma must be in [0, 1)"),
@@ -345,6 +356,23 @@ class DDPG(UpdateSchedule):
         c = self.cfg
         step = self.env_step if step is None else step
         return sigma_at(step, c.sigma_init, c.sigma_final, c.sigma_steps, c.sigma_schedule)
+
+    def lr_scale(self, step: int | None = None) -> float:
+        """The learning rates' multiplier at env step ``step`` (default: the current one)."""
+        cfg = self.cfg
+        if cfg.lr_decay_steps <= 0 or cfg.lr_final_scale == 1.0:
+            return 1.0
+        step = self.env_step if step is None else step
+        frac = min(1.0, max(0.0, (step - cfg.lr_decay_start) / cfg.lr_decay_steps))
+        return 1.0 + (cfg.lr_final_scale - 1.0) * frac
+
+    def train_step(self, buffer: ReplayBuffer, env_steps: int) -> Mapping[str, torch.Tensor] | None:
+        """`UpdateSchedule.train_step`, at the learning rates of the decay schedule."""
+        if self.cfg.lr_decay_steps > 0:
+            scale = self.lr_scale(env_steps)
+            self.actor_opt.param_groups[0]["lr"] = self.cfg.actor_lr * scale
+            self.critic_opt.param_groups[0]["lr"] = self.cfg.critic_lr * scale
+        return super().train_step(buffer, env_steps)
 
     def act(
         self, obs: np.ndarray, deterministic: bool = False, step: int | None = None
