@@ -607,3 +607,21 @@ def test_learning_rates_decay_linearly_over_their_window_and_the_updates_use_the
     assert not all(torch.equal(p, q) for p, q in zip(params(agent), params(plain), strict=True))
     with pytest.raises(ValueError, match="lr_final_scale"):
         preset("td3", lr_final_scale=0.0)
+
+
+def test_an_asymmetric_actor_sees_only_the_first_inputs_and_the_critics_all():
+    agent = DDPG(OBS, ACT, preset("td3", hidden=(32, 32)), actor_obs_dim=OBS - 3)
+    assert agent.actor[0].in_features == OBS - 3 and agent.actor_spec()["obs_dim"] == OBS - 3
+    obs = np.random.default_rng(0).normal(size=(5, OBS)).astype(np.float32)
+    other = obs.copy()
+    other[:, -3:] += 1.0  # only the privileged part differs
+    assert np.array_equal(agent.act(obs, deterministic=True), agent.act(other, deterministic=True))
+    with torch.no_grad():
+        a = torch.zeros(5, ACT)
+        assert not torch.equal(agent.critic(torch.from_numpy(obs), a), agent.critic(torch.from_numpy(other), a))
+    before = [p.clone() for p in agent.actor.parameters()]
+    for _ in range(2):  # a critic step, then a critic and an actor step
+        agent.update(random_batch())
+    assert not all(torch.equal(p, q) for p, q in zip(agent.actor.parameters(), before, strict=True))
+    with pytest.raises(ValueError, match="actor_obs_dim"):
+        DDPG(OBS, ACT, actor_obs_dim=OBS + 1)

@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import flightrl
+from flightrl import frames
 from flightrl.envs import DISCRETE_ENV_IDS, ENV_IDS, FlightEnv
 from flightrl.manoeuvres import make, save_csv
 
@@ -304,3 +305,30 @@ def test_public_seams_match_the_observation():
     assert hover.shape == up.shape == down.shape == (4,) and np.all(up > 0) and np.all(down > 0)
     np.testing.assert_allclose(hover, env.hover)
     assert env.rotor_rpm() is None or env.rotor_rpm().shape == (len(env.spec_aircraft.rpm_props),)
+
+
+def test_the_privileged_block_holds_the_wind_the_true_errors_the_draws_and_the_rotors():
+    still = {"pos": 0.0, "att": 0.0, "vel": 0.0, "rates": 0.0}
+    env = FlightEnv(manoeuvre="hover:duration=2", init=still, wind="steady:speed=3",
+                    privileged=True, randomize={"mass_scale": [1.1, 1.1],
+                                                "thrust_scale": [[0.9, 0.9], [1, 1], [1, 1], [1, 1]],
+                                                "latency_steps": [1, 1], "pos_noise": 0.05})
+    obs, _ = env.reset(seed=0)
+    name, i0, i1 = env.obs_layout[-1]
+    assert (name, i1 - i0) == ("privileged", 12 + 2 * 4 + 4) and env.observation_space.shape == (i1,)
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros(4))
+    p = obs[i0:i1]
+    # The steady wind, seen in the body frame (level flight: its speed and no vertical part).
+    assert np.linalg.norm(p[0:3]) == pytest.approx(3.0, rel=1e-3) and abs(p[2]) < 0.05
+    # The true position error, where the observed one carries the sensor noise.
+    st, ref = env.state, env.reference_at(env.step_index)[0]
+    true_err = frames.quat_to_rotmat(st.quat).T @ (np.asarray(st.pos) - ref)
+    assert np.allclose(p[3:6], true_err, atol=1e-5)
+    assert not np.allclose(obs[0:3], true_err, atol=1e-3)
+    # The draws: mass +10 %, inertia 1, motor 0 at 90 % thrust, time constants 1, latency 1.
+    assert np.allclose(p[9:20], [0.1, 0, -0.1, 0, 0, 0, 0, 0, 0, 0, 1], atol=1e-6)
+    assert np.allclose(p[20:24], env.rotor_rpm() / 4488.0 - 1.0, atol=1e-6)
+    # Without the flag the observation ends before it, and is otherwise the same layout.
+    plain = FlightEnv(manoeuvre="hover:duration=2", init=still)
+    assert plain.obs_layout == env.obs_layout[:-1]

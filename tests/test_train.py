@@ -202,6 +202,30 @@ def test_caps_and_attitude_lookahead_train_and_evaluate(tmp_path):
     assert len(entry["episodes"]) == 1 and entry["episodes"][0]["steps"] > 0
 
 
+def test_an_asymmetric_critic_trains_and_its_policy_needs_only_the_actors_inputs(tmp_path):
+    """With env.privileged the critics see the privileged block (wind, true errors, draws,
+    rotor speeds) and the actor the 46 values before it; the policy file states those 46, and
+    `flightrl eval --policy` flies it on an env without the block."""
+    cfg = tmp_path / "asym.toml"
+    cfg.write_text(FAST.format(steps=1000, logdir=tmp_path / "logs").replace(
+        '[env]\n', '[env]\nprivileged = true\nwind = "steady:speed=2"\n'))
+    assert main(["train", "--config", str(cfg), "--run", "asym", "--no-progress"]) == 0
+    run = tmp_path / "logs" / "asym"
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["obs_layout"][-1] == ["privileged", 46, 70]
+    agent = ckpt["agent"]
+    assert agent["actor"]["0.weight"].shape == (32, 46)  # the actor: every block before it
+    assert agent["critic"]["net.0.weight"].shape == (2, 70 + 4, 32)  # the critics: all of it
+    policy = load_policy(run / "policy.pt")
+    assert policy.spec["obs_dim"] == 46 and policy.extra["obs_layout"][-1][0] == "pos_fine"
+    assert "privileged" not in policy.extra["env"]
+    out = tmp_path / "eval"
+    assert main(["eval", "--policy", str(run / "policy.pt"), "--manoeuvre", "hover:duration=2",
+                 "--episodes", "1", "--out", str(out)]) == 0
+    (entry,) = json.loads((out / "eval.json").read_text())["manoeuvres"].values()
+    assert entry["episodes"][0]["steps"] > 0
+
+
 @pytest.mark.slow
 def test_default_training_reaches_the_hover_bar(tmp_path):
     """The hover bar: the default `flightrl train` (seed 0, its whole 100k steps; the seeds in

@@ -309,15 +309,21 @@ class DDPG(UpdateSchedule):
         cfg: DDPGConfig | None = None,
         device: str | torch.device = "cpu",
         seed: int = 0,
+        actor_obs_dim: int | None = None,
     ) -> None:
         self.cfg = cfg = cfg if cfg is not None else DDPGConfig()
         cfg.validate()
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        # An asymmetric actor-critic: the actor sees the first `actor_obs_dim` elements of the
+        # observation, the critics all of it (the rest is privileged state).
+        self.actor_obs_dim = self.obs_dim if actor_obs_dim is None else int(actor_obs_dim)
+        if not 1 <= self.actor_obs_dim <= self.obs_dim:
+            raise ValueError(f"actor_obs_dim must be in 1..{self.obs_dim}, got {actor_obs_dim}")
         self.device = torch.device(device)
         self.seed = seed
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.actor = make_actor(obs_dim, act_dim, cfg.hidden, cfg.activation).to(self.device)
+            self.actor = make_actor(self.actor_obs_dim, act_dim, cfg.hidden, cfg.activation).to(self.device)
             self.critic = Critics(
                 obs_dim, act_dim, cfg.n_critics, cfg.critic_hidden or cfg.hidden, cfg.activation,
                 cfg.critic_layer_norm,
@@ -351,6 +357,10 @@ class DDPG(UpdateSchedule):
         self.last_td_abs: torch.Tensor | None = None
 
     # --- acting --------------------------------------------------------------------------------
+    def actor_input(self, obs: torch.Tensor) -> torch.Tensor:
+        """The part of full observations (..., obs_dim) that the actor sees."""
+        return obs if self.actor_obs_dim == self.obs_dim else obs[..., : self.actor_obs_dim]
+
     def sigma(self, step: int | None = None) -> float:
         """Exploration noise std at env ``step`` (default: the latest step seen)."""
         c = self.cfg
@@ -393,7 +403,8 @@ class DDPG(UpdateSchedule):
             )
         else:
             with torch.inference_mode():
-                action = mlp_forward(self.actor, torch.from_numpy(obs).to(self.device)).cpu().numpy()
+                x = self.actor_input(torch.from_numpy(obs).to(self.device))
+                action = mlp_forward(self.actor, x).cpu().numpy()
             if not deterministic:
                 noise = self.noise.sample(self.sigma(step), self.explore_rng, len(obs))
                 action = np.clip(action + noise, -1.0, 1.0)
@@ -430,7 +441,7 @@ class DDPG(UpdateSchedule):
     @torch.no_grad()
     def target_action(self, next_obs: torch.Tensor) -> torch.Tensor:
         """pi'(s') plus clipped Gaussian smoothing noise, clipped to [-1, 1]."""
-        action = mlp_forward(self.actor_target, next_obs)
+        action = mlp_forward(self.actor_target, self.actor_input(next_obs))
         if self.cfg.target_noise > 0:
             noise = torch.randn(action.shape, generator=self.gen, device=self.device)
             c = self.cfg.target_noise_clip
@@ -506,7 +517,7 @@ class DDPG(UpdateSchedule):
         smoothness terms if on. Returns -Q (the actor loss without them)."""
         cfg = self.cfg
         members = slice(0, 1) if cfg.n_critics <= 2 else None
-        action, tape = forward_saving(self.actor, obs)
+        action, tape = forward_saving(self.actor, self.actor_input(obs))
         q, critic_tape = forward_saving(self.critic.net, torch.cat([obs, action], -1), members)
         # d(-mean Q)/d action, through the critics (their weights get no gradient)
         _, grad_x = backward(
@@ -522,7 +533,7 @@ class DDPG(UpdateSchedule):
             others.append((cfg.caps_spatial, obs + eps))
         other_grads = []
         for weight, other_obs in others:
-            other, other_tape = forward_saving(self.actor, other_obs)
+            other, other_tape = forward_saving(self.actor, self.actor_input(other_obs))
             grad_gap = (action - other) * (2.0 * weight / len(obs))
             grad_action = grad_action + grad_gap
             other_grads.append(backward(self.actor, other_tape, -grad_gap)[0])
@@ -589,9 +600,10 @@ class DDPG(UpdateSchedule):
 
     # --- policy export -------------------------------------------------------------------------
     def actor_spec(self) -> dict:
-        """What is needed to rebuild the actor: obs_dim, act_dim, hidden, activation."""
+        """What is needed to rebuild the actor: obs_dim (the actor's input), act_dim, hidden,
+        activation."""
         return {
-            "obs_dim": self.obs_dim,
+            "obs_dim": self.actor_obs_dim,
             "act_dim": self.act_dim,
             "hidden": list(self.cfg.hidden),
             "activation": self.cfg.activation,

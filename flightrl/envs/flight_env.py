@@ -18,6 +18,12 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
                          clipped to +-pos_integral: what lets a policy remove a steady offset
     pos_fine       3     (only with `fine_scale` > 0) tanh(pos_error / fine_scale): the position
                          error magnified near zero, saturating past a few fine_scale
+    privileged     P     (only with `privileged`; for an asymmetric critic, never an actor) what
+                         a flight controller cannot measure: the wind R^T w (m/s), the true
+                         pos_error and vel_error (without sensor noise), this episode's
+                         randomisation draws (mass and inertia scale - 1, thrust and time-constant
+                         scale - 1 per motor, latency in agent steps) and every rotor's rpm /
+                         nominal - 1; P = 12 + 2 x motors + rotors (24 for the quadrotor)
 
 `env.obs_layout` lists (name, start, end) of each block; with the default K = 5 and a quadrotor
 the observation has 43 elements.
@@ -159,6 +165,9 @@ class EnvConfig:
     pos_integral: float = 0.0
     # Observe tanh(pos_error / fine_scale) too (m; 0 = off): centimetre errors as large inputs.
     fine_scale: float = 0.0
+    # Append the `privileged` block (see the module docstring) for an asymmetric critic. A
+    # training setting: policy files do not store it, so a policy's own env never has it.
+    privileged: bool = False
     origin_agl: float | None = None  # m, start point above the ground; None = the aircraft's
     max_pos_error: float = 3.0  # m, beyond this the episode is terminated
     action_scale: float = 1.0  # fraction of each control's range on either side of hover
@@ -348,6 +357,8 @@ class FlightEnv(gym.Env):
             sizes.append(("pos_integral", 3))
         if self.config.fine_scale > 0:
             sizes.append(("pos_fine", 3))
+        if self.config.privileged:
+            sizes.append(("privileged", 12 + 2 * self._perturb.n_motors + len(self._rpm_all)))
         out, i = [], 0
         for name, n in sizes:
             out.append((name, i, i + n))
@@ -448,6 +459,7 @@ class FlightEnv(gym.Env):
         self._apply_events()
         self._prev = [0.0] * self.n_act
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
+        self._wind_enu = (0.0, 0.0, 0.0)  # calm air never sets it
         self._apply_wind()
         obs = self.observation()
         info = {"t": k * self.dt, "initial_state": ic.as_dict(), "reference": self.reference.spec}
@@ -479,6 +491,8 @@ class FlightEnv(gym.Env):
         else:
             self.measured_state = st
             obs, terms = self._observe(st, a)
+        if self.config.privileged:
+            obs = np.concatenate([obs, self._privileged()])
         w = self.config.reward
         tracking = (w.pos * terms["pos"] + w.vel * terms["vel"] + w.att * terms["att"]
                     + w.rate * terms["rate"])
@@ -561,6 +575,31 @@ class FlightEnv(gym.Env):
         speed = float(np.linalg.norm(st.vel)) if st is not None else 0.0
         mean, gust = self.wind.step(self.step_index * self.dt, self.dt, agl, speed)
         self.sim.set_wind(mean, gust)
+        self._wind_enu = (float(mean[0] + gust[0]), float(mean[1] + gust[1]), float(mean[2] + gust[2]))
+
+    def _privileged(self) -> np.ndarray:
+        """The `privileged` block, from the true state (see the module docstring)."""
+        st = self.state
+        v = st.values
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = v[16:25]
+        i = self.step_index if self.step_index < self.max_steps else self.max_steps
+        s = self._ref["rows"][i]
+        out = []
+        for a, b, c in (self._wind_enu, (v[0] - s[0], v[1] - s[1], v[2] - s[2]),
+                        (v[3] - s[3], v[4] - s[4], v[5] - s[5])):
+            out += (a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21,
+                    a * r02 + b * r12 + c * r22)
+        d = self.randomization
+        n = self._perturb.n_motors
+        if d is None:
+            out += [0.0] * (3 + 2 * n)
+        else:
+            out += [d["mass_scale"] - 1.0, d["inertia_scale"] - 1.0,
+                    *(x - 1.0 for x in d["thrust_scale"]), *(x - 1.0 for x in d["motor_tau_scale"]),
+                    float(d["latency_steps"])]
+        nominal = self.spec_aircraft.nominal_rpm or 1.0
+        out += [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_all]
+        return np.clip(np.array(out, np.float32), -OBS_BOUND, OBS_BOUND)
 
     def _observe(self, st, action: list[float]) -> tuple[np.ndarray, dict]:
         """The observation (see the module docstring) and the reward's cost terms.
@@ -669,7 +708,8 @@ class FlightEnv(gym.Env):
         docstring). Observing again changes nothing."""
         if self.state is None:
             raise gym.error.ResetNeeded("FlightEnv.observation() before reset(): call reset() first")
-        return self._observe(self.measured_state, self._prev)[0]
+        obs = self._observe(self.measured_state, self._prev)[0]
+        return np.concatenate([obs, self._privileged()]) if self.config.privileged else obs
 
     @property
     def prev_action(self) -> np.ndarray:

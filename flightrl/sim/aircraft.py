@@ -111,6 +111,7 @@ QUADROTOR = QuadrotorSpec(
     control_low=(0.0,) * 4,
     control_high=(1.0,) * 4,
     rpm_props=tuple(f"motors/rpm[{i}]" for i in range(4)),
+    nominal_rpm=4488.0,  # every motor at hover, 1.4 kg
     max_rate=60.0,
     max_speed=40.0,
     min_agl=0.1,

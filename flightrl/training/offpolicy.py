@@ -321,7 +321,11 @@ class Trainer:
             from flightrl.manoeuvres import make
 
             make(t.eval_manoeuvre)
-        agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed)
+        # With env.privileged the critics see the privileged block too, the actor what a policy
+        # file's env gives it (every block before it): an asymmetric actor-critic.
+        self.actor_layout = [x for x in self.obs_layout if x[0] != "privileged"]
+        agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed,
+                     actor_obs_dim=self.actor_layout[-1][2])
         ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
         capacity = ckpt["buffer_capacity"] if ckpt else min(t.buffer_size, max(t.steps, t.envs))
         if capacity < t.envs:
@@ -467,7 +471,7 @@ class Trainer:
 
     def _policy_extra(self, step: int, ev: dict | None = None, actor: str = "online") -> dict:
         e = self.cfg.env
-        return {"obs_layout": self.obs_layout, "aircraft": e.aircraft, "manoeuvre": e.manoeuvre,
+        return {"obs_layout": self.actor_layout, "aircraft": e.aircraft, "manoeuvre": e.manoeuvre,
                 "step": step, "algo": self.cfg.train.algo, "env": policy_env_settings(e),
                 "actor": actor,
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
@@ -506,7 +510,7 @@ class Trainer:
         act = torch.from_numpy(log.action.astype(np.float32))
         with torch.no_grad():
             q = self.agent.critic(obs[:-1], act).amin(0)
-            q_next = self.agent.critic(obs[1:], self.agent.actor(obs[1:])).amin(0)
+            q_next = self.agent.critic(obs[1:], self.agent.actor(self.agent.actor_input(obs[1:]))).amin(0)
         done = np.zeros(len(q), np.float32)
         done[-1] = float(log.terminated)
         target = torch.from_numpy(log.reward.astype(np.float32)) + self.cfg.agent.gamma * (
