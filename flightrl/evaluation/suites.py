@@ -88,6 +88,9 @@ STANDARD_SUITE: list[SuiteEntry] = [
     SuiteEntry("Q8b", "flip:n=2", "in-place flip x2", position_defined=False),
     SuiteEntry("Q8c", "flip:n=3", "in-place flip x3", position_defined=False),
     SuiteEntry("Q8d", "roll:n=1", "in-place roll x1", position_defined=False),
+    # Ten consecutive flips (5 s of flipping): back within 1 m, under 0.3 m of height lost per flip.
+    SuiteEntry("Q8e", "flip:n=10", "in-place flip x10", options={"radius": 1.0, "max_alt_loss": 3.0},
+               position_defined=False),
 ]
 
 # Small RC helicopter (H0-H5), on rc-heli. Flip/roll success by the helicopter bar: back within
