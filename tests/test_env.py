@@ -332,3 +332,32 @@ def test_the_privileged_block_holds_the_wind_the_true_errors_the_draws_and_the_r
     # Without the flag the observation ends before it, and is otherwise the same layout.
     plain = FlightEnv(manoeuvre="hover:duration=2", init=still)
     assert plain.obs_layout == env.obs_layout[:-1]
+
+
+@pytest.mark.parametrize("aircraft,manoeuvre", [("quadrotor", "figure-eight:amplitude=2,period=8"),
+                                                ("rc-heli", "nose-in-funnel")])
+def test_a_residual_env_with_zero_actions_flies_the_classical_controller(aircraft, manoeuvre):
+    from flightrl.control.registry import make_controller
+
+    env = FlightEnv(aircraft=aircraft, manoeuvre=manoeuvre, residual="pid", residual_scale=0.3)
+    plain = FlightEnv(aircraft=aircraft, manoeuvre=manoeuvre)
+    obs, _ = env.reset(seed=3)
+    plain.reset(seed=3)
+    pid = make_controller("pid", plain)
+    name, i0, i1 = env.obs_layout[-1]
+    assert (name, i1 - i0) == ("residual_base", env.n_act)
+    for _ in range(150):
+        base = obs[i0:i1]
+        assert np.allclose(base, np.clip(pid.act(plain), -1, 1), atol=1e-5)  # what it will add to
+        obs, _, term, trunc, _ = env.step(np.zeros(env.n_act))
+        plain.step(np.clip(base, -1, 1))
+        assert not (term or trunc)
+    assert np.allclose(env.state.pos, plain.state.pos, atol=1e-4)
+    # the agent's action moves the controls by residual_scale x its value, about the controller's
+    base = obs[i0:i1]
+    env.step(np.full(env.n_act, 0.5))
+    applied = np.clip(base + 0.3 * 0.5, -1, 1)
+    hover, up, down = env.action_span
+    controls = [node.get_double_value() for node in env._control_nodes]
+    assert np.allclose(controls, hover + applied * np.where(applied >= 0, up, down), atol=1e-6)
+    assert np.allclose(env.prev_action, 0.5)  # the agent's own action, as the reward sees it

@@ -226,6 +226,29 @@ def test_an_asymmetric_critic_trains_and_its_policy_needs_only_the_actors_inputs
     assert entry["episodes"][0]["steps"] > 0
 
 
+def test_a_residual_policy_trains_on_the_pid_and_its_file_brings_the_pid_back(tmp_path):
+    """With env.residual = "pid" the policy adds to the PID's action; the policy file stores
+    the setting, so `flightrl eval --policy` flies the same sum, as well as the PID alone."""
+    cfg = tmp_path / "residual.toml"
+    cfg.write_text(FAST.format(steps=1000, logdir=tmp_path / "logs").replace(
+        '[env]\n', '[env]\nresidual = "pid"\nresidual_scale = 0.1\n'))
+    assert main(["train", "--config", str(cfg), "--run", "res", "--no-progress"]) == 0
+    policy = load_policy(tmp_path / "logs" / "res" / "policy.pt")
+    assert policy.extra["env"]["residual"] == "pid" and policy.extra["env"]["residual_scale"] == 0.1
+    assert policy.extra["obs_layout"][-1] == ["residual_base", 46, 50]
+    out = {}
+    for name, flag in (("res", ["--policy", str(tmp_path / "logs" / "res" / "policy.pt")]),
+                       ("pid", ["--controller", "pid"])):
+        assert main(["eval", *flag, "--manoeuvre", "hover:duration=4", "--episodes", "2",
+                     "--out", str(tmp_path / name)]) == 0
+        (entry,) = json.loads((tmp_path / name / "eval.json").read_text())["manoeuvres"].values()
+        out[name] = entry
+    # a tenth of the range on top of the PID: it flies, near the PID
+    assert out["res"]["aggregate"]["crash_count"] == 0
+    rmse = {k: np.mean([ep["metrics"]["pos_rmse_m"] for ep in v["episodes"]]) for k, v in out.items()}
+    assert rmse["res"] < 3 * rmse["pid"] + 0.05
+
+
 @pytest.mark.slow
 def test_default_training_reaches_the_hover_bar(tmp_path):
     """The hover bar: the default `flightrl train` (seed 0, its whole 100k steps; the seeds in

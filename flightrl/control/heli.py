@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightrl import frames
-from flightrl.control.pid import measured, position_loop
+from flightrl.control.pid import LeadTable, measured, position_loop
 
 
 @dataclass
@@ -69,9 +69,11 @@ class HeliController:
         self.high = np.asarray(spec.control_high, float)
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, table: LeadTable | None = None) -> None:
+        """A new episode; `table`: its reference tabulated ahead (else sampled each step)."""
         self.integral = np.zeros(3)
         self.att_integral = np.zeros(3)
+        self.table = table
 
     def __call__(self, obs=None) -> np.ndarray:
         return self.act(self.env)
@@ -81,7 +83,7 @@ class HeliController:
         env = (env or self.env).unwrapped
         g, m = self.gains, self.model
         st = measured(env)
-        ref, self.integral, f = position_loop(env, g, self.integral, m.g)
+        ref, self.integral, f = position_loop(env, g, self.integral, m.g, self.table)
         r_ref = frames.quat_to_rotmat(ref.quat[0])
         w_ref = ref.rates[0]
         rot = st.rot

@@ -14,6 +14,7 @@ Thrust and torques are mixed into rotor thrusts, then into rotor-speed commands 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,15 +54,18 @@ class PIDController:
         self.unmix = np.linalg.inv(mix)
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, table: LeadTable | None = None) -> None:
+        """A new episode; `table`: its reference tabulated ahead (else sampled each step)."""
         self.integral = np.zeros(3)
+        self.table = table
 
     def __call__(self, obs=None) -> np.ndarray:
         return self.act(self.env)
 
     def act(self, env=None) -> np.ndarray:
         env = (env or self.env).unwrapped
-        ref, self.integral, f = position_loop(env, self.gains, self.integral, self.phys["g"])
+        ref, self.integral, f = position_loop(env, self.gains, self.integral, self.phys["g"],
+                                              self.table)
         return self.attitude_loop(env, f, frames.quat_to_rotmat(ref.quat[0]), ref.rates[0])
 
     def attitude_loop(self, env, f: np.ndarray, r_ref: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
@@ -100,13 +104,33 @@ class PIDController:
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
-def position_loop(env, gains, integral: np.ndarray, g: float):
-    """The outer loop both baselines share. Returns the reference `gains.lead_s` ahead of now,
-    the updated (clamped) position-error integral, and the demanded specific force
-    f = a_ref + kp e_p + kd e_v + ki int(e_p) + g e_z in m/s^2, ENU."""
+class LeadTable:
+    """An episode's reference `lead_s` ahead of each agent step, sampled in one call (a
+    controller that flies every step of a long run, e.g. under a residual policy, then reads a
+    row instead of sampling the reference each step)."""
+
+    def __init__(self, env, lead_s: float) -> None:
+        env = env.unwrapped
+        t = np.arange(env.max_steps + 1) * env.dt - env.config.lead_in_s + lead_s
+        self.samples = env.reference.sample(t)
+
+    def row(self, step: int):
+        """The samples at agent step `step` as a one-row sample (past the end: the last)."""
+        k = min(step, len(self.samples.t) - 1)
+        return dataclasses.replace(self.samples, **{
+            f.name: getattr(self.samples, f.name)[k:k + 1] for f in dataclasses.fields(self.samples)})
+
+
+def position_loop(env, gains, integral: np.ndarray, g: float, table: LeadTable | None = None):
+    """The outer loop both baselines share. Returns the reference `gains.lead_s` ahead of now
+    (from `table` if given), the updated (clamped) position-error integral, and the demanded
+    specific force f = a_ref + kp e_p + kd e_v + ki int(e_p) + g e_z in m/s^2, ENU."""
     st = measured(env)
-    t = env.step_index * env.dt - env.config.lead_in_s
-    ref = env.reference.sample(t + gains.lead_s)
+    if table is not None:
+        ref = table.row(env.step_index)
+    else:
+        t = env.step_index * env.dt - env.config.lead_in_s
+        ref = env.reference.sample(t + gains.lead_s)
     e_p = ref.pos[0] - st.pos
     e_v = ref.vel[0] - st.vel
     integral = np.clip(integral + e_p * env.dt, -gains.i_limit, gains.i_limit)

@@ -18,6 +18,8 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
                          clipped to +-pos_integral: what lets a policy remove a steady offset
     pos_fine       3     (only with `fine_scale` > 0) tanh(pos_error / fine_scale): the position
                          error magnified near zero, saturating past a few fine_scale
+    residual_base  A     (only with `residual`) the classical controller's action for this step,
+                         to which the agent's action x `residual_scale` is added
     privileged     P     (only with `privileged`; for an asymmetric critic, never an actor) what
                          a flight controller cannot measure: the wind R^T w (m/s), the true
                          pos_error and vel_error (without sensor noise), this episode's
@@ -76,6 +78,8 @@ import gymnasium as gym
 import numpy as np
 
 from flightrl import frames
+from flightrl.control.pid import LeadTable
+from flightrl.control.registry import make_controller
 from flightrl.envs.randomize import Randomization, SensorNoise, check_draws
 from flightrl.manoeuvres import Reference, ReferenceDistribution
 from flightrl.sim.aircraft import AircraftSpec, get_aircraft
@@ -165,6 +169,10 @@ class EnvConfig:
     pos_integral: float = 0.0
     # Observe tanh(pos_error / fine_scale) too (m; 0 = off): centimetre errors as large inputs.
     fine_scale: float = 0.0
+    # A residual policy: "pid" adds the agent's action, times `residual_scale`, to the classical
+    # controller's (`flightrl.control`), which the `residual_base` block shows; "" = off.
+    residual: str = ""
+    residual_scale: float = 0.2
     # Append the `privileged` block (see the module docstring) for an asymmetric critic. A
     # training setting: policy files do not store it, so a policy's own env never has it.
     privileged: bool = False
@@ -216,6 +224,10 @@ class EnvConfig:
             raise ValueError(f"fine_scale must be in [0, 10] m (0 = off), got {self.fine_scale}")
         if not 0.0 <= self.pos_integral <= 100.0:
             raise ValueError(f"pos_integral must be in [0, 100] m s (0 = off), got {self.pos_integral}")
+        if self.residual not in ("", "pid"):
+            raise ValueError(f"residual must be '' (off) or 'pid', got {self.residual!r}")
+        if not 0.0 < self.residual_scale <= 1.0:
+            raise ValueError(f"residual_scale must be in (0, 1], got {self.residual_scale}")
         if not 0.0 < self.action_scale <= 1.0:
             raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale}")
         if not self.max_pos_error > 0:  # inf: never; nan would silently mean never too
@@ -342,6 +354,11 @@ class FlightEnv(gym.Env):
 
             self._rerun = EpisodeRecording(self, self.render_kwargs)
         self._frames = None  # --- render_mode="rgb_array": a FrameRenderer, made at the first render()
+        # --- residual: the classical controller the agent's action is added to ---
+        self._residual = None
+        self._base = [0.0] * self.n_act
+        if cfg.residual:
+            self._residual = make_controller(cfg.residual, self)
 
     # ---------------------------------------------------------------------------- layout
     def _layout(self) -> list[tuple[str, int, int]]:
@@ -357,6 +374,8 @@ class FlightEnv(gym.Env):
             sizes.append(("pos_integral", 3))
         if self.config.fine_scale > 0:
             sizes.append(("pos_fine", 3))
+        if self.config.residual:
+            sizes.append(("residual_base", self.n_act))
         if self.config.privileged:
             sizes.append(("privileged", 12 + 2 * self._perturb.n_motors + len(self._rpm_all)))
         out, i = [], 0
@@ -461,6 +480,9 @@ class FlightEnv(gym.Env):
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
         self._wind_enu = (0.0, 0.0, 0.0)  # calm air never sets it
         self._apply_wind()
+        if self._residual is not None:
+            self._residual.reset(LeadTable(self, self._residual.gains.lead_s))
+            self._next_base()
         obs = self.observation()
         info = {"t": k * self.dt, "initial_state": ic.as_dict(), "reference": self.reference.spec}
         if self.randomization is not None:
@@ -472,6 +494,9 @@ class FlightEnv(gym.Env):
             raise gym.error.ResetNeeded("FlightEnv.step() before reset(): call reset() first")
         a = self._check_action(action)
         applied = a
+        if self._residual is not None:  # --- residual: the controller's action plus the agent's ---
+            k = self.config.residual_scale
+            applied = [min(1.0, max(-1.0, b + k * x)) for b, x in zip(self._base, a, strict=True)]
         if self._fifo is not None:  # --- randomize: actuation latency (whole agent steps) ---
             self._fifo.append(a)
             applied = self._fifo.popleft()
@@ -484,12 +509,13 @@ class FlightEnv(gym.Env):
         self.step_index += 1
         self._apply_wind()
         self.state = st = self.sim.state()
+        self.measured_state = self._noise.measure(st) if self._noise is not None else st
+        if self._residual is not None:
+            self._next_base()
         if self._noise is not None:  # --- randomize: observe the measured state, score the true one ---
-            self.measured_state = self._noise.measure(st)
             obs = self._observe(self.measured_state, a)[0]
             terms = self._observe(st, a)[1]
         else:
-            self.measured_state = st
             obs, terms = self._observe(st, a)
         if self.config.privileged:
             obs = np.concatenate([obs, self._privileged()])
@@ -577,6 +603,15 @@ class FlightEnv(gym.Env):
         self.sim.set_wind(mean, gust)
         self._wind_enu = (float(mean[0] + gust[0]), float(mean[1] + gust[1]), float(mean[2] + gust[2]))
 
+    def _next_base(self) -> None:
+        """The residual controller's action for the coming step, from the state just observed
+        (zeros once the state is not finite: the episode is over)."""
+        if self.state.fault == "nan":
+            self._base = [0.0] * self.n_act
+            return
+        base = np.clip(self._residual.act(self), -1.0, 1.0)
+        self._base = [float(x) if math.isfinite(x) else 0.0 for x in base]
+
     def _privileged(self) -> np.ndarray:
         """The `privileged` block, from the true state (see the module docstring)."""
         st = self.state
@@ -647,6 +682,8 @@ class FlightEnv(gym.Env):
         if self.config.fine_scale > 0:
             k = 1.0 / self.config.fine_scale
             o += (math.tanh(e0 * k), math.tanh(e1 * k), math.tanh(e2 * k))
+        if self._residual is not None:
+            o += self._base
         obs = np.array(o, np.float32)
         if max(o) > OBS_BOUND or min(o) < -OBS_BOUND:  # rare (a crash): skip two numpy calls
             np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
