@@ -66,6 +66,9 @@ OBS_BLOCKS: dict[str, tuple[str, str, str]] = {
     "pos_fine": ("1", "body FLU",
                  "tanh(pos_error / fine_scale), fine_scale in m: the position error magnified "
                  "near zero"),
+    "residual_base": ("action, [-1, 1]", "controls",
+                      "the classical controller's action for this step (residual policies: the "
+                      "network's action x residual_scale is added to it)"),
 }
 _CLIPPED_UNITS = {"m", "m/s", "rad/s", "m s"}
 
@@ -189,7 +192,11 @@ def action_metadata(env) -> dict[str, Any]:
                    "action_scale of the range on each side",
         "hold": "the command is held for one agent step (1 / agent_hz s)",
         "controls": controls,
-    }
+    } | ({"residual": {
+        "controller": env.config.residual, "scale": float(env.config.residual_scale),
+        "mapping": "a_i = clip(base_i + residual_scale * network_i, -1, 1), base = the "
+                   "classical controller's action (the residual_base block); a_i then maps "
+                   "to the command as above"}} if env.config.residual else {})
 
 
 def training_command(path: Path, extra: dict) -> str | None:
