@@ -498,7 +498,7 @@ class FlightEnv(gym.Env):
             k = self.config.residual_scale
             applied = [min(1.0, max(-1.0, b + k * x)) for b, x in zip(self._base, a, strict=True)]
         if self._fifo is not None:  # --- randomize: actuation latency (whole agent steps) ---
-            self._fifo.append(a)
+            self._fifo.append(applied)
             applied = self._fifo.popleft()
         hover, up, down = self._hover_list, self._span_up, self._span_down
         for node, ai, h, su, sd in zip(self._control_nodes, applied, hover, up, down, strict=True):
