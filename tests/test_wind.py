@@ -230,3 +230,21 @@ def test_spec_normalises_numbers_and_spaces():
 def test_bad_specs(spec, match):
     with pytest.raises(ValueError, match=match):
         make_wind(spec)
+
+
+def test_a_term_with_p_blows_in_that_share_of_episodes_and_is_still_otherwise():
+    wind = make_wind("breeze:max=6,p=0.3+dryden:w20=25,severity=3,p=0.6")
+    blows = []
+    for seed in range(400):
+        wind.reset(seed)
+        gusts = [wind.step(0.02 * k, 0.02, 2.0, 0.0)[1] for k in range(5)]
+        breeze, dryden = (c.active for c in wind.components)
+        blows.append((breeze, dryden))
+        if not (breeze or dryden):
+            assert all(np.array_equal(g, np.zeros(3)) for g in gusts)  # a calm episode
+    share = np.mean(blows, axis=0)
+    assert abs(share[0] - 0.3) < 0.08 and abs(share[1] - 0.6) < 0.08
+    with pytest.raises(ValueError, match="p=1.5"):
+        make_wind("dryden:p=1.5")
+    with pytest.raises(ValueError):
+        make_wind("steady:speed=3,p=0.5")  # a steady wind has no chance: it is given

@@ -32,6 +32,9 @@ Spec strings (`make_wind`), components joined with `+`:
 - ``breeze:max=6``: a steady wind of random speed, uniform in [0, `max`] m/s, from a uniformly
   random direction, drawn again at every reset (for training robust policies). It is written
   as a gust, so a Dryden term's convection speed does not see it.
+- ``p`` on a `breeze` or `dryden` term (e.g. ``dryden:w20=25,severity=3,p=0.5``): the term blows
+  in an episode with probability `p` (drawn at every reset; default 1), so that a training
+  distribution holds calm episodes too.
 - ``gust:speed=4,at=10``: a 1-cos discrete gust of peak `speed` m/s starting at `at` s, from `dir`
   deg (FROM, default 0), rising over `rise` s (default 1), held for `hold` s (default 0), falling
   over `fall` s (default = rise). `up` m/s adds a vertical peak (positive up).
@@ -169,6 +172,10 @@ class _Component:
 
     def __init__(self, given: dict[str, float | str]):
         self.given = given
+        self.p = float(given.get("p", 1.0))
+        if not 0.0 <= self.p <= 1.0:
+            raise ValueError(f"{self.name}: p={self.p} must be in [0, 1] (the chance it blows)")
+        self.active = True  # this episode (drawn at reset when p < 1)
 
     @property
     def spec(self) -> str:
@@ -265,7 +272,8 @@ class _Gust(_Component):
 
 class _Breeze(_Component):
     name = "breeze"
-    params = {"max": "m/s, the highest speed drawn"}
+    params = {"max": "m/s, the highest speed drawn",
+              "p": "probability that it blows in an episode (default 1)"}
     required = ("max",)
     stochastic = True
 
@@ -289,7 +297,8 @@ class _Dryden(_Component):
     params = {"w20": "ft/s wind at 20 ft AGL (default from severity name)",
               "severity": "1-7 or light/moderate/severe (default light)",
               "vmin": "m/s convection-speed floor near hover (default 2)",
-              "dir": "deg FROM for the u axis in calm air (default 0)"}
+              "dir": "deg FROM for the u axis in calm air (default 0)",
+              "p": "probability that it blows in an episode (default 1)"}
     stochastic = True
 
     def __init__(self, given):
@@ -416,6 +425,8 @@ class Wind:
         rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         for c in self._stochastic:
             c.reset(np.random.default_rng(int(rng.integers(2**63))))
+            if c.p < 1.0:  # no draw at p = 1: the streams of specs without p stay the same
+                c.active = bool(rng.uniform() < c.p)
 
     def step(self, t: float, dt: float, altitude_m: float, airspeed_mps: float
              ) -> tuple[np.ndarray, np.ndarray]:
@@ -426,6 +437,8 @@ class Wind:
         mean = self._mean
         gx = gy = gz = 0.0
         for c in self._gusts:
+            if not c.active:
+                continue
             x, y, z = c.gust(t, dt, altitude_m, airspeed_mps, mean)
             gx += x
             gy += y
