@@ -25,7 +25,7 @@ Families (`--families`, default all; `--per-family N` seeded references each, de
 Every generated path starts and ends at rest (velocity, acceleration, jerk, yaw rate zero at
 both ends: phase-warped curves ramp their phase rate with min-jerk ramps, the splines have
 rest end constraints) and stays within `ENVELOPE`, the envelope the tracker was trained on
-(configs/quad-track-v6.toml, `RandomReferences` with speed=5: speed <= 5 m/s, acceleration
+(configs/experiments/quad-track-v6.toml, `RandomReferences` with speed=5: speed <= 5 m/s, acceleration
 <= 10 m/s^2, <= 4 m horizontally from the start, 1 m down / 2 m up, yaw rate <= 1.5 rad/s);
 a draw outside it is redrawn from the same seeded generator.
 
@@ -837,7 +837,7 @@ def _compact(row: dict) -> dict:
 def _envelope_text(e: Envelope) -> str:
     return (f"speed <= {e.speed:g} m/s, acceleration <= {e.accel:g} m/s^2, <= {e.extent:g} m "
             f"horizontally from the start, {e.down:g} m down / {e.up:g} m up, yaw rate <= "
-            f"{e.yaw_rate:g} rad/s (configs/quad-track-v6.toml: RandomReferences speed=5, "
+            f"{e.yaw_rate:g} rad/s (configs/experiments/quad-track-v6.toml: RandomReferences speed=5, "
             "accel 10, random curves extent 4 m, down 1 / up 2 m)")
 
 
