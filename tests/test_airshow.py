@@ -4,6 +4,8 @@ rc-heli, the aerobatic and autorotation metrics, and the airshow suite."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -304,3 +306,17 @@ def test_airshow_suite_has_one_entry_per_piece_with_its_rule():
     assert auto.env["origin_agl"] == make(auto.spec).height
     assert auto.options["min_rpm"] == RC_HELI.min_rpm and auto.options["max_touchdown_speed"] == 1.0
     assert pieces["hurricane"].options["max_upside_down_s"] == 0.0
+
+
+def test_an_attitude_piece_is_not_flown_by_holding_the_point_upright():
+    n = 200
+    still = _track(np.zeros(n), np.zeros(n), np.full(n, 1800.0), reason="")
+    a = np.radians(80.0)  # the reference pitched far over, the track level
+    tilted = np.tile([np.cos(a / 2), 0.0, np.sin(a / 2), 0.0], (n, 1))
+    tr = dataclasses.replace(still, ref_quat=tilted)
+    loose = episode_metrics(tr, "aerobatic", t_start=0.0, t_end=3.0)
+    strict = episode_metrics(tr, "aerobatic", t_start=0.0, t_end=3.0, max_att_rms_deg=30.0)
+    assert loose["success"] == 1.0 and strict["success"] == 0.0
+    assert strict["piece_att_rms_deg"] == pytest.approx(80.0)
+    flown = episode_metrics(still, "aerobatic", t_start=0.0, t_end=3.0, max_att_rms_deg=30.0)
+    assert flown["success"] == 1.0 and flown["piece_att_rms_deg"] == pytest.approx(0.0, abs=1e-6)

@@ -70,8 +70,12 @@ the piece between its hovers in s, required; after, radius, max_alt_loss, max_up
   t_end + after (default 0.5 s); NaN if the track ends before.
 - ``upside_down_s`` [s], ``ref_upside_down_s`` [s]: time in [t_start, t_end] with the body z axis
   below the horizontal, flown and in the reference.
+- ``piece_att_rms_deg`` [deg]: RMS attitude error (geodesic) from the reference over
+  [t_start, t_end].
 - ``success``: not crashed, pos_mean_m < success_threshold, end_dist_m <= radius (default 1 m),
-  alt_loss_m <= max_alt_loss (default 2 m) and, when given, upside_down_s <= max_upside_down_s.
+  alt_loss_m <= max_alt_loss (default 2 m) and, when given, upside_down_s <= max_upside_down_s
+  and piece_att_rms_deg <= max_att_rms_deg (a piece defined by its attitude, e.g. the tic-toc:
+  holding the point upright is not flying it).
 
 kind = "autorotation" (opts t_cut: the engine cut in s, required; min_rpm (rpm, required),
 max_touchdown_speed (default 1 m/s), max_touchdown_tilt_deg (default 20)). The touchdown is the
@@ -117,7 +121,7 @@ _KIND_OPTS = {
              "hover_point": None},
     "inverted": {"t_start": None, "t_end": None, "max_tilt_deg": 30.0, "rmse": 0.5},
     "aerobatic": {"t_start": None, "t_end": None, "after": 0.5, "radius": 1.0, "max_alt_loss": 2.0,
-                  "max_upside_down_s": None},
+                  "max_upside_down_s": None, "max_att_rms_deg": None},
     "autorotation": {"t_cut": None, "min_rpm": None, "max_touchdown_speed": 1.0,
                      "max_touchdown_tilt_deg": 20.0},
 }
@@ -440,11 +444,16 @@ def _aerobatic(tr: Track, o: dict, pos_mean: float) -> dict[str, float]:
         m["upside_down_s"] = _upside_down_s(t, tr.quat, win, dt)
     if tr.ref_quat is not None:
         m["ref_upside_down_s"] = _upside_down_s(t, tr.ref_quat, win, dt)
-    limit = o["max_upside_down_s"]
+    m["piece_att_rms_deg"] = float("nan")
+    if tr.quat is not None and tr.ref_quat is not None and win.any():
+        err = geodesic_angle(tr.quat[win], tr.ref_quat[win])
+        m["piece_att_rms_deg"] = float(np.degrees(np.sqrt(np.mean(err**2))))
+    limit, att_limit = o["max_upside_down_s"], o["max_att_rms_deg"]
     m["success"] = float(
         not tr.crashed and pos_mean < o["success_threshold"]
         and m["end_dist_m"] <= o["radius"] and m["alt_loss_m"] <= o["max_alt_loss"]
-        and (limit is None or m.get("upside_down_s", math.inf) <= limit))
+        and (limit is None or m.get("upside_down_s", math.inf) <= limit)
+        and (att_limit is None or m["piece_att_rms_deg"] <= att_limit))
     return m
 
 

@@ -138,10 +138,12 @@ AIRSHOW_SUITE: list[SuiteEntry] = [
     SuiteEntry("AS2", "roll:n=1,flip_time=1", "roll, 1 s", options=_HELI_FLIP,
                position_defined=False),
     # Tic-toc, 4 rocks of +-30 deg about 90 deg nose-up, 1 s each: attitude-defined with the point
-    # held; end within 1 m, < 2 m lost (its reference is upside down at the far rocks: reported).
+    # held; end within 1 m, < 2 m lost, and the attitude flown within 30 deg RMS of the piece's
+    # (holding the point upright is not a tic-toc; its reference is upside down at the far rocks).
     SuiteEntry("AS3", "tic-toc:amplitude=30,period=1,count=4", "tic-toc 4 x +-30 deg",
-               kind="aerobatic", options=_PIECE, position_defined=False,
-               headline=("alt_loss_m", "end_dist_m", "upside_down_s")),
+               kind="aerobatic", options={**_PIECE, "max_att_rms_deg": 30.0},
+               position_defined=False,
+               headline=("alt_loss_m", "end_dist_m", "piece_att_rms_deg")),
     # Loop at 8 m/s, r 5 m: mean error < 1 m, end within 1 m, < 2 m below the entry height.
     SuiteEntry("AS4", "loop:speed=8,radius=5", "loop 8 m/s, r 5 m", kind="aerobatic",
                options={**_PIECE, "success_threshold": 1.0},
