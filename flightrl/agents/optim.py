@@ -67,12 +67,10 @@ class FastAdam:
         steps = [float(saved[i]["step"]) for i in group["params"] if i in saved]
         self._step = torch.tensor(max(steps, default=0.0), dtype=torch.float32,
                                   device=self._step.device)
-        for k, (i, p) in enumerate(zip(group["params"], self.params, strict=True)):
-            st = saved.get(i)
-            self._exp_avg[k] = (torch.zeros_like(p) if st is None
-                                else st["exp_avg"].to(p.device, p.dtype).clone())
-            self._exp_avg_sq[k] = (torch.zeros_like(p) if st is None
-                                   else st["exp_avg_sq"].to(p.device, p.dtype).clone())
+        for moments, key in ((self._exp_avg, "exp_avg"), (self._exp_avg_sq, "exp_avg_sq")):
+            moments[:] = [torch.zeros_like(p) if i not in saved
+                          else saved[i][key].to(p.device, p.dtype).clone()
+                          for i, p in zip(group["params"], self.params, strict=True)]
 
     @torch.no_grad()
     def apply(self, grads: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> None:

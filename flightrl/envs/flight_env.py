@@ -243,6 +243,12 @@ def check_seed(seed, who: str = "FlightEnv.reset") -> int | None:
     return int(seed)
 
 
+def _in_body(a: float, b: float, c: float, rot) -> list[float]:
+    """The world vector (a, b, c) in the body frame, R^T v, with R row-major in `rot` (9)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+    return [a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22]
+
+
 def _random_unit(rng: np.random.Generator) -> np.ndarray:
     v = rng.normal(size=3)
     return v / max(np.linalg.norm(v), 1e-12)
@@ -478,7 +484,7 @@ class FlightEnv(gym.Env):
         self._apply_events()
         self._prev = [0.0] * self.n_act
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
-        self._wind_enu = (0.0, 0.0, 0.0)  # calm air never sets it
+        self._wind_now = None  # (mean, gust) ENU m/s as last written; calm air writes none
         self._apply_wind()
         if self._residual is not None:
             self._residual.reset(LeadTable(self, self._residual.gains.lead_s))
@@ -601,7 +607,7 @@ class FlightEnv(gym.Env):
         speed = float(np.linalg.norm(st.vel)) if st is not None else 0.0
         mean, gust = self.wind.step(self.step_index * self.dt, self.dt, agl, speed)
         self.sim.set_wind(mean, gust)
-        self._wind_enu = (float(mean[0] + gust[0]), float(mean[1] + gust[1]), float(mean[2] + gust[2]))
+        self._wind_now = (mean, gust)
 
     def _next_base(self) -> None:
         """The residual controller's action for the coming step, from the state just observed
@@ -614,16 +620,13 @@ class FlightEnv(gym.Env):
 
     def _privileged(self) -> np.ndarray:
         """The `privileged` block, from the true state (see the module docstring)."""
-        st = self.state
-        v = st.values
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = v[16:25]
+        v = self.state.values
+        rot = v[16:25]
         i = self.step_index if self.step_index < self.max_steps else self.max_steps
         s = self._ref["rows"][i]
-        out = []
-        for a, b, c in (self._wind_enu, (v[0] - s[0], v[1] - s[1], v[2] - s[2]),
-                        (v[3] - s[3], v[4] - s[4], v[5] - s[5])):
-            out += (a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21,
-                    a * r02 + b * r12 + c * r22)
+        wind = (0.0, 0.0, 0.0) if self._wind_now is None else self._wind_now[0] + self._wind_now[1]
+        out = [*_in_body(*wind, rot), *_in_body(v[0] - s[0], v[1] - s[1], v[2] - s[2], rot),
+               *_in_body(v[3] - s[3], v[4] - s[4], v[5] - s[5], rot)]
         d = self.randomization
         n = self._perturb.n_motors
         if d is None:
@@ -710,9 +713,7 @@ class FlightEnv(gym.Env):
                       for x, e in zip(acc, (a, b, c), strict=True)]
             self._integral_step = self.step_index
         k = 1.0 / self.config.pos_integral
-        a, b, c = acc[0] * k, acc[1] * k, acc[2] * k
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-        return [a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22]
+        return _in_body(acc[0] * k, acc[1] * k, acc[2] * k, rot)
 
     def _randomize(self, rng: np.random.Generator, options: dict | None) -> dict[str, float]:
         """This episode's domain randomisation: draw it (or take options["randomization"]), set
