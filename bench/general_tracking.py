@@ -763,10 +763,9 @@ def write_report(out: Path, meta: dict, rows: list[dict], families: Sequence[str
                   f"{'met' if w['rate'] >= 0.8 else 'not met'}."]
     hover = next((r for r in rows if r["id"] == "Q0" and r.get("ratio") is not None), None)
     if hover:
-        lines += ["", f"Note: the hover RMSE (Q0, calm) is {hover['policy']['rmse']:.3f} m for the "
-                  f"policy and {hover['pid']['rmse']:.3f} m for the PID: the policy's steady "
-                  "offset is a floor under all its RMSEs, so references that the PID flies to "
-                  "a few mm (the yaw families) give ratios in the tens to hundreds."]
+        lines += ["", f"Hover (Q0, {meta.get('wind') or 'calm'}): the policy holds {hover['policy']['rmse']:.3f} m "
+                  f"RMSE, the PID {hover['pid']['rmse']:.3f} m. The policy's hover error is a floor "
+                  "under its RMSE on every reference."]
     if png:
         lines += ["", f"![RMSE ratio per family]({Path(meta['out']).name}.png)"]
     ms = [r for r in rows if r["family"] == "minsnap" and r.get("ratio") is not None]

@@ -394,6 +394,44 @@ def test_a_checkpoint_that_does_not_fit_is_refused_before_anything_is_loaded(fin
     assert not (run / "lock").exists()
 
 
+def test_a_warm_start_begins_from_the_other_runs_networks_with_fresh_counters(finished_run, tmp_path):
+    """`--init-from RUN_DIR`: a new run whose actor, critics and targets are the source's last
+    checkpoint's, and whose optimisers, buffer and step count start from zero."""
+    source = load_checkpoint(finished_run / "checkpoints" / "last.pt")["agent"]
+    cfg = _config(tmp_path, steps=400)  # below learning_starts (500): no update changes them
+    assert main(["train", "--config", str(cfg), "--run", "w", "--init-from", str(finished_run),
+                 "--no-progress"]) == 0
+    run = tmp_path / "logs" / "w"
+    warm = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert warm["step"] == 400 and warm["agent"]["n_updates"] == 0
+    for opt in ("actor_opt", "critic_opt"):  # fresh optimisers: no step taken, no moment
+        for state in warm["agent"][opt]["state"].values():
+            assert float(state["step"]) == 0 and not state["exp_avg"].any()
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        for key, value in source[net].items():
+            assert torch.equal(warm["agent"][net][key], value), (net, key)
+    assert f'init_from = "{finished_run}"' in (run / "config.toml").read_text()
+    # Trained on, the warm-started networks move away from the source's.
+    assert main(["train", "--config", str(cfg), "--run", "w2", "--init-from", str(finished_run),
+                 "--steps", "800", "--no-progress"]) == 0
+    moved = load_checkpoint(tmp_path / "logs" / "w2" / "checkpoints" / "last.pt")["agent"]
+    assert moved["n_updates"] > 0
+    assert not all(torch.equal(moved["actor"][k], v) for k, v in source["actor"].items())
+
+
+def test_a_warm_start_from_networks_of_another_shape_is_refused(finished_run, tmp_path, capsys):
+    cfg = tmp_path / "wide.toml"
+    cfg.write_text(FAST.format(steps=400, logdir=tmp_path / "logs").replace("[32, 32]", "[16, 16]"))
+    assert main(["train", "--config", str(cfg), "--run", "w", "--init-from", str(finished_run),
+                 "--no-progress"]) == 2
+    line = _one_error_line(capsys)
+    assert str(finished_run / "checkpoints" / "last.pt") in line and "shape" in line, line
+    assert not (tmp_path / "logs" / "w").exists()  # a refused start leaves no run directory
+    assert main(["train", "--config", str(cfg), "--run", "w", "--init-from",
+                 str(tmp_path / "missing"), "--no-progress"]) == 2
+    assert "no checkpoint at" in _one_error_line(capsys)
+
+
 def test_orphan_replay_buffers_are_removed_when_a_run_resumes(finished_run, tmp_path):
     """A full disk between the buffer write and last.pt leaves a buffer-N.npz last.pt does not
     name; the next start removes it (before its first checkpoint)."""

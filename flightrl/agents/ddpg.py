@@ -573,18 +573,7 @@ class DDPG(UpdateSchedule):
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict`. Network shapes must match; learning rates stay this cfg's."""
-        saved = state["config"]
-        for key in ("hidden", "activation", "n_critics", "critic_layer_norm", "noise"):
-            mine = getattr(self.cfg, key)
-            if (tuple(saved[key]) if key == "hidden" else saved[key]) != mine:
-                raise ValueError(
-                    f"checkpoint has {key}={saved[key]!r}, this agent {getattr(self.cfg, key)!r}"
-                )
-        if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
-            raise ValueError(
-                f"checkpoint has obs/act dims {(state['obs_dim'], state['act_dim'])}, "
-                f"this agent {(self.obs_dim, self.act_dim)}"
-            )
+        self._check_compatible(state)
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
         for opt, lr in ((self.actor_opt, self.cfg.actor_lr), (self.critic_opt, self.cfg.critic_lr)):
@@ -597,6 +586,29 @@ class DDPG(UpdateSchedule):
         self.n_updates, self.env_step = int(state["n_updates"]), int(state["env_step"])
         self._sched_updates = int(state["sched_updates"])
         self._actor_loss = state["actor_loss"].to(self.device)
+
+    def load_networks(self, state: dict) -> None:
+        """Warm start: copy the actor, the critics and their targets from :meth:`state_dict` of
+        another run's agent; optimisers, noise, random streams and counters stay fresh."""
+        self._check_compatible(state, ("hidden", "activation", "n_critics", "critic_layer_norm"))
+        for name in ("actor", "critic", "actor_target", "critic_target"):
+            getattr(self, name).load_state_dict(state[name])
+
+    def _check_compatible(self, state: dict, keys: tuple[str, ...] = (
+            "hidden", "activation", "n_critics", "critic_layer_norm", "noise")) -> None:
+        """A ValueError unless `state` was saved with this agent's dims and `keys` settings."""
+        saved = state["config"]
+        for key in keys:
+            mine = getattr(self.cfg, key)
+            if (tuple(saved[key]) if key == "hidden" else saved[key]) != mine:
+                raise ValueError(
+                    f"checkpoint has {key}={saved[key]!r}, this agent {getattr(self.cfg, key)!r}"
+                )
+        if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
+            raise ValueError(
+                f"checkpoint has obs/act dims {(state['obs_dim'], state['act_dim'])}, "
+                f"this agent {(self.obs_dim, self.act_dim)}"
+            )
 
     # --- policy export -------------------------------------------------------------------------
     def actor_spec(self) -> dict:

@@ -61,6 +61,9 @@ def register_cli(sub) -> None:
                         "train.bar_rmse (0.10 m by default) (train.stop_at_bar)")
     p.add_argument("--prefill", metavar="DIR", help="flight logs (directory or glob) to load "
                    "into the replay buffer first (train.prefill)")
+    p.add_argument("--init-from", metavar="RUN_DIR", help="warm start: begin from the networks of "
+                   "another run's last checkpoint (or a checkpoint file), with this run's config "
+                   "(train.init_from)")
     add_rerun_args(p)
     p.set_defaults(func=_cmd_train)
 
@@ -87,8 +90,11 @@ def _cmd_train(args) -> int:
         train_o["prefill"] = args.prefill
     if args.until_bar:
         train_o["stop_at_bar"] = True
+    if args.init_from:
+        train_o["init_from"] = args.init_from
     if is_discrete_algo(args.config, args.resume, {"train": train_o}):  # q-table | model-vi | dqn
         for flag, value in (("--aircraft", args.aircraft), ("--envs", args.envs), ("--prefill", args.prefill),
+                            ("--init-from", args.init_from),
                             ("--until-bar", args.until_bar or None),
                             ("--origin-agl", args.origin_agl),
                             ("--rerun", None if args.rerun == "off" else args.rerun)):

@@ -100,6 +100,9 @@ class TrainSettings:
     curriculum_pos_weight: float = 0.0
     logdir: str = "logs"
     prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
+    # Warm start: a run directory (its checkpoints/last.pt) or a checkpoint file whose actor,
+    # critics and targets this run starts from; optimisers, buffer and schedules start fresh.
+    init_from: str = ""
     # The bar: an evaluation with no crash and mean position RMSE <= bar_rmse (m). With
     # stop_at_bar the run ends at the first one (`flightrl train --until-bar`).
     stop_at_bar: bool = False
@@ -344,6 +347,8 @@ class Trainer:
         step, self.best, self.episodes = 0, -math.inf, 0
         if ckpt:
             step, self.best, self.episodes = self._restore(ckpt, agent, buffer)
+        elif t.init_from:
+            self._warm_start(Path(t.init_from), agent)
         self.agent, self.buffer = agent, buffer
         # After every check above: a refused config leaves no run directory.
         loop.open(None if self.resume else to_toml(cfg), step)
@@ -542,18 +547,28 @@ class Trainer:
             if old.name != keep:
                 old.unlink(missing_ok=True)
 
-    def _restore(self, ckpt: dict, agent: DDPG, buffer) -> tuple[int, float, int]:
-        """Load the checkpoint into the fresh `agent` and `buffer`, after checking all of it."""
-        path = self.ckpt_dir / "last.pt"
+    def _load_agent(self, ckpt: dict, agent: DDPG, path: Path, load) -> None:
+        """`load(ckpt["agent"])` after checking all of it against this run's env and agent."""
         if ckpt["obs_layout"] != self.obs_layout:
             raise ValueError(f"{path}: trained for observation layout {ckpt['obs_layout']}, "
                              f"env has {self.obs_layout}")
         check_agent_state(ckpt["agent"], agent, path)
         try:
-            agent.load_state_dict(ckpt["agent"])
+            load(ckpt["agent"])
         except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as e:
-            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-            raise bad(path, msg) from None
+            raise bad(path, str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+
+    def _warm_start(self, source: Path, agent: DDPG) -> None:
+        """Copy the networks of another run's checkpoint (`train.init_from`) into `agent`."""
+        path = source / "checkpoints" / "last.pt" if source.is_dir() else source
+        ckpt = load_checkpoint(path)
+        self._load_agent(ckpt, agent, path, agent.load_networks)
+        print(f"warm start: networks from {path} (step {ckpt['step']:,})", file=sys.stderr)
+
+    def _restore(self, ckpt: dict, agent: DDPG, buffer) -> tuple[int, float, int]:
+        """Load the checkpoint into the fresh `agent` and `buffer`, after checking all of it."""
+        path = self.ckpt_dir / "last.pt"
+        self._load_agent(ckpt, agent, path, agent.load_state_dict)
         restored = "agent"
         if ckpt["buffer_file"]:
             buffer.load(self.ckpt_dir / ckpt["buffer_file"])
