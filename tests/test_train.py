@@ -395,8 +395,9 @@ def test_a_checkpoint_that_does_not_fit_is_refused_before_anything_is_loaded(fin
 
 
 def test_a_warm_start_begins_from_the_other_runs_networks_with_fresh_counters(finished_run, tmp_path):
-    """`--init-from RUN_DIR`: a new run whose actor, critics and targets are the source's last
-    checkpoint's, and whose optimisers, buffer and step count start from zero."""
+    """`--init-from RUN_DIR`: a new run whose networks and optimiser moments are the source's
+    last checkpoint's, whose buffer and step count start from zero, and which explores with
+    that actor from its first step."""
     source = load_checkpoint(finished_run / "checkpoints" / "last.pt")["agent"]
     cfg = _config(tmp_path, steps=400)  # below learning_starts (500): no update changes them
     assert main(["train", "--config", str(cfg), "--run", "w", "--init-from", str(finished_run),
@@ -404,13 +405,20 @@ def test_a_warm_start_begins_from_the_other_runs_networks_with_fresh_counters(fi
     run = tmp_path / "logs" / "w"
     warm = load_checkpoint(run / "checkpoints" / "last.pt")
     assert warm["step"] == 400 and warm["agent"]["n_updates"] == 0
-    for opt in ("actor_opt", "critic_opt"):  # fresh optimisers: no step taken, no moment
-        for state in warm["agent"][opt]["state"].values():
-            assert float(state["step"]) == 0 and not state["exp_avg"].any()
     for net in ("actor", "critic", "actor_target", "critic_target"):
         for key, value in source[net].items():
             assert torch.equal(warm["agent"][net][key], value), (net, key)
+    for opt in ("actor_opt", "critic_opt"):
+        for i, state in source[opt]["state"].items():
+            assert float(state["step"]) > 0
+            assert torch.equal(warm["agent"][opt]["state"][i]["exp_avg"], state["exp_avg"])
     assert f'init_from = "{finished_run}"' in (run / "config.toml").read_text()
+    # It explored with the source's actor plus noise (sigma 0.1), not uniformly in [-1, 1].
+    buf = np.load(run / "checkpoints" / warm["buffer_file"])
+    actor = load_policy(run / "policy_last.pt")  # the source's actor: no update ran
+    obs, act = buf["obs"].reshape(-1, buf["obs"].shape[-1]), buf["action"].reshape(-1, 4)
+    greedy = np.stack([actor(o) for o in obs])
+    assert np.abs(act - greedy).mean() < 0.15  # uniform actions would be ~0.5 away
     # Trained on, the warm-started networks move away from the source's.
     assert main(["train", "--config", str(cfg), "--run", "w2", "--init-from", str(finished_run),
                  "--steps", "800", "--no-progress"]) == 0

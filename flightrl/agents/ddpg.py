@@ -350,6 +350,7 @@ class DDPG(UpdateSchedule):
             self.noise = GaussianNoise(act_dim)
 
         self.n_updates = 0  # critic updates done by update()
+        self.uniform_until = cfg.learning_starts  # env step: uniform random actions before it
         self.env_step = 0  # latest global env step seen by explore() / train_step()
         self._sched_updates = 0  # updates train_step() has run (its UTD accumulator)
         self._actor_loss = torch.zeros((), device=self.device)
@@ -397,7 +398,7 @@ class DDPG(UpdateSchedule):
         single = obs.ndim == 1
         obs = obs.reshape(-1, self.obs_dim)
         step = self.env_step if step is None else step
-        if not deterministic and step < self.cfg.learning_starts:
+        if not deterministic and step < self.uniform_until:
             action = self.explore_rng.uniform(-1.0, 1.0, (len(obs), self.act_dim)).astype(
                 np.float32
             )
@@ -576,9 +577,7 @@ class DDPG(UpdateSchedule):
         self._check_compatible(state)
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
-        for opt, lr in ((self.actor_opt, self.cfg.actor_lr), (self.critic_opt, self.cfg.critic_lr)):
-            for group in opt.param_groups:
-                group["lr"] = lr
+        self._set_learning_rates()
         self.noise.load_state_dict(state["noise"])
         self.gen.set_state(state["torch_gen"])
         self.explore_rng.bit_generator.state = state["explore_rng"]
@@ -587,12 +586,21 @@ class DDPG(UpdateSchedule):
         self._sched_updates = int(state["sched_updates"])
         self._actor_loss = state["actor_loss"].to(self.device)
 
-    def load_networks(self, state: dict) -> None:
-        """Warm start: copy the actor, the critics and their targets from :meth:`state_dict` of
-        another run's agent; optimisers, noise, random streams and counters stay fresh."""
+    def warm_start(self, state: dict) -> None:
+        """Start from another run's agent (:meth:`state_dict`): its actor, critics, targets and
+        optimiser moments (learning rates stay this cfg's); noise, random streams, counters and
+        schedules stay fresh, and exploration uses the actor from the first step (no uniform
+        phase before ``learning_starts``)."""
         self._check_compatible(state, ("hidden", "activation", "n_critics", "critic_layer_norm"))
-        for name in ("actor", "critic", "actor_target", "critic_target"):
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
+        self._set_learning_rates()
+        self.uniform_until = 0
+
+    def _set_learning_rates(self) -> None:
+        for opt, lr in ((self.actor_opt, self.cfg.actor_lr), (self.critic_opt, self.cfg.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = lr
 
     def _check_compatible(self, state: dict, keys: tuple[str, ...] = (
             "hidden", "activation", "n_critics", "critic_layer_norm", "noise")) -> None:

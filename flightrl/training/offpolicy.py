@@ -100,8 +100,9 @@ class TrainSettings:
     curriculum_pos_weight: float = 0.0
     logdir: str = "logs"
     prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
-    # Warm start: a run directory (its checkpoints/last.pt) or a checkpoint file whose actor,
-    # critics and targets this run starts from; optimisers, buffer and schedules start fresh.
+    # Warm start: a run directory (its checkpoints/last.pt) or a checkpoint file whose networks
+    # and optimiser moments this run starts from, exploring with that actor from step 0; the
+    # buffer, the counters and every schedule start fresh.
     init_from: str = ""
     # The bar: an evaluation with no crash and mean position RMSE <= bar_rmse (m). With
     # stop_at_bar the run ends at the first one (`flightrl train --until-bar`).
@@ -347,6 +348,8 @@ class Trainer:
         step, self.best, self.episodes = 0, -math.inf, 0
         if ckpt:
             step, self.best, self.episodes = self._restore(ckpt, agent, buffer)
+            if t.init_from:  # a warm-started run explores with its actor from step 0, resumed too
+                agent.uniform_until = 0
         elif t.init_from:
             self._warm_start(Path(t.init_from), agent)
         self.agent, self.buffer = agent, buffer
@@ -562,8 +565,8 @@ class Trainer:
         """Copy the networks of another run's checkpoint (`train.init_from`) into `agent`."""
         path = source / "checkpoints" / "last.pt" if source.is_dir() else source
         ckpt = load_checkpoint(path)
-        self._load_agent(ckpt, agent, path, agent.load_networks)
-        print(f"warm start: networks from {path} (step {ckpt['step']:,})", file=sys.stderr)
+        self._load_agent(ckpt, agent, path, agent.warm_start)
+        print(f"warm start: networks and optimisers from {path} (step {ckpt['step']:,})", file=sys.stderr)
 
     def _restore(self, ckpt: dict, agent: DDPG, buffer) -> tuple[int, float, int]:
         """Load the checkpoint into the fresh `agent` and `buffer`, after checking all of it."""
