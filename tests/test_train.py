@@ -427,6 +427,24 @@ def test_a_warm_start_begins_from_the_other_runs_networks_with_fresh_counters(fi
     assert not all(torch.equal(moved["actor"][k], v) for k, v in source["actor"].items())
 
 
+def test_a_warm_start_with_init_buffer_carries_the_replay_buffer_over(finished_run, tmp_path):
+    src = load_checkpoint(finished_run / "checkpoints" / "last.pt")
+    cfg = tmp_path / "warm.toml"
+    cfg.write_text(FAST.format(steps=10, logdir=tmp_path / "logs").replace(
+        "[env]", f'init_from = "{finished_run}"\ninit_buffer = true\n\n[env]'))
+    assert main(["train", "--config", str(cfg), "--run", "b", "--no-progress"]) == 0
+    warm = load_checkpoint(tmp_path / "logs" / "b" / "checkpoints" / "last.pt")
+    assert warm["buffer_capacity"] == src["buffer_capacity"] == 1000  # the source's, not steps
+    old = np.load(finished_run / "checkpoints" / src["buffer_file"])
+    new = np.load(tmp_path / "logs" / "b" / "checkpoints" / warm["buffer_file"])
+    # The source's full ring, then the 10 new transitions (5 rows of 2 envs) written over its oldest.
+    pos = int(old["meta"][4])
+    kept = [(pos + 5 + i) % 500 for i in range(495)]
+    assert np.array_equal(new["obs"][kept], old["obs"][kept])
+    assert not np.array_equal(new["obs"][[(pos + i) % 500 for i in range(5)]],
+                              old["obs"][[(pos + i) % 500 for i in range(5)]])
+
+
 def test_a_warm_start_from_networks_of_another_shape_is_refused(finished_run, tmp_path, capsys):
     cfg = tmp_path / "wide.toml"
     cfg.write_text(FAST.format(steps=400, logdir=tmp_path / "logs").replace("[32, 32]", "[16, 16]"))
@@ -438,6 +456,11 @@ def test_a_warm_start_from_networks_of_another_shape_is_refused(finished_run, tm
     assert main(["train", "--config", str(cfg), "--run", "w", "--init-from",
                  str(tmp_path / "missing"), "--no-progress"]) == 2
     assert "no checkpoint at" in _one_error_line(capsys)
+    cfg.write_text(FAST.format(steps=400, logdir=tmp_path / "logs").replace(
+        "envs = 2", "envs = 4").replace("[env]", f'init_from = "{finished_run}"\ninit_buffer = true\n\n[env]'))
+    assert main(["train", "--config", str(cfg), "--run", "w", "--no-progress"]) == 2
+    assert "cannot load replay buffer" in _one_error_line(capsys)
+    assert not (tmp_path / "logs" / "w").exists()
 
 
 def test_orphan_replay_buffers_are_removed_when_a_run_resumes(finished_run, tmp_path):

@@ -104,6 +104,7 @@ class TrainSettings:
     # and optimiser moments this run starts from, exploring with that actor from step 0; the
     # buffer, the counters and every schedule start fresh.
     init_from: str = ""
+    init_buffer: bool = False  # with init_from: its replay buffer too (and its capacity)
     # The bar: an evaluation with no crash and mean position RMSE <= bar_rmse (m). With
     # stop_at_bar the run ends at the first one (`flightrl train --until-bar`).
     stop_at_bar: bool = False
@@ -132,6 +133,7 @@ class TrainSettings:
             (0.0 < self.curriculum_start <= 1.0, "curriculum_start must be in (0, 1]"),
             (self.curriculum_steps >= 0, "curriculum_steps must be >= 0"),
             (self.curriculum_pos_weight >= 0, "curriculum_pos_weight must be >= 0"),
+            (self.init_from or not self.init_buffer, "init_buffer = true needs init_from"),
         ]
         check_settings(checks, self.run)
 
@@ -331,7 +333,10 @@ class Trainer:
         agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed,
                      actor_obs_dim=self.actor_layout[-1][2])
         ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
-        capacity = ckpt["buffer_capacity"] if ckpt else min(t.buffer_size, max(t.steps, t.envs))
+        warm = None if self.resume or not t.init_from else self._warm_source(Path(t.init_from))
+        capacity = min(t.buffer_size, max(t.steps, t.envs))
+        if ckpt or (warm and t.init_buffer):
+            capacity = (ckpt or warm[1])["buffer_capacity"]
         if capacity < t.envs:
             raise bad(self.ckpt_dir / "last.pt", f"buffer_capacity {capacity} is below train.envs ({t.envs})")
         if cfg.agent.batch_size > capacity:
@@ -350,8 +355,8 @@ class Trainer:
             step, self.best, self.episodes = self._restore(ckpt, agent, buffer)
             if t.init_from:  # a warm-started run explores with its actor from step 0, resumed too
                 agent.uniform_until = 0
-        elif t.init_from:
-            self._warm_start(Path(t.init_from), agent)
+        elif warm:
+            self._warm_start(*warm, agent, buffer if t.init_buffer else None)
         self.agent, self.buffer = agent, buffer
         # After every check above: a refused config leaves no run directory.
         loop.open(None if self.resume else to_toml(cfg), step)
@@ -561,12 +566,22 @@ class Trainer:
         except (ValueError, KeyError, TypeError, IndexError, RuntimeError) as e:
             raise bad(path, str(e).splitlines()[0] if str(e) else type(e).__name__) from None
 
-    def _warm_start(self, source: Path, agent: DDPG) -> None:
-        """Copy the networks of another run's checkpoint (`train.init_from`) into `agent`."""
+    @staticmethod
+    def _warm_source(source: Path) -> tuple[Path, dict]:
+        """`train.init_from` (a run directory or a checkpoint file): its path and checkpoint."""
         path = source / "checkpoints" / "last.pt" if source.is_dir() else source
-        ckpt = load_checkpoint(path)
+        return path, load_checkpoint(path)
+
+    def _warm_start(self, path: Path, ckpt: dict, agent: DDPG, buffer=None) -> None:
+        """Start `agent` (and `buffer`, with `train.init_buffer`) from another run's checkpoint."""
         self._load_agent(ckpt, agent, path, agent.warm_start)
-        print(f"warm start: networks and optimisers from {path} (step {ckpt['step']:,})", file=sys.stderr)
+        loaded = "networks and optimisers"
+        if buffer is not None:
+            if not ckpt["buffer_file"]:
+                raise bad(path, "init_buffer = true, but this checkpoint saved no replay buffer")
+            buffer.load(path.parent / ckpt["buffer_file"])
+            loaded = f"networks, optimisers and replay buffer ({len(buffer):,} transitions)"
+        print(f"warm start: {loaded} from {path} (step {ckpt['step']:,})", file=sys.stderr)
 
     def _restore(self, ckpt: dict, agent: DDPG, buffer) -> tuple[int, float, int]:
         """Load the checkpoint into the fresh `agent` and `buffer`, after checking all of it."""
