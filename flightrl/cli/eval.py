@@ -104,6 +104,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         try:
             agent = resolve_agent(Path(args.policy))
         except ValueError:  # not a continuous-action policy: a discrete-control one?
+            if Path(args.policy).suffix == ".toml":  # a switcher file's own error
+                raise
             rc = _discrete(args, args.episodes or DEFAULT_EPISODES)
             if rc is None:
                 raise
@@ -185,7 +187,8 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
                     "log per episode in OUT/flights/ and, with --rerun save, OUT/rerun/*.rrd.",
         epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     who = p.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", metavar="CKPT", help="trained policy file (policy.pt)")
+    who.add_argument("--policy", metavar="CKPT", help="trained policy file (policy.pt), or a "
+                     "switcher file (.toml) naming one policy per airshow piece")
     who.add_argument("--controller", metavar="NAME", help="classical controller, e.g. pid")
     what = p.add_mutually_exclusive_group()  # one is required, except for discrete-control policies
     what.add_argument("--manoeuvre", metavar="SPEC",

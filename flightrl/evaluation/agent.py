@@ -4,7 +4,8 @@ policy or a factory.
 `resolve_agent(source)` turns any of
 
 - a controller name ("pid", `flightrl.control.registry.CONTROLLERS`);
-- a policy file path (a `os.PathLike`, or a string that looks like a path);
+- a policy file path (a `os.PathLike`, or a string that looks like a path), or a switcher file
+  (`.toml`, `flightrl.evaluation.switcher`: one policy per airshow piece);
 - a loaded policy (`flightrl.agents.policy_file.load_policy`);
 - a callable `factory(env) -> policy` (to evaluate a bare `policy(obs) -> action`, pass
   `lambda env: policy`)
@@ -35,7 +36,7 @@ AgentSource = str | os.PathLike | Callable[[FlightEnv], Policy]
 
 @dataclass(frozen=True)
 class Agent:
-    """A resolved agent. kind: "controller" | "policy" | "factory"; name: the controller name,
+    """A resolved agent. kind: "controller" | "policy" | "switcher" | "factory"; name: the controller name,
     the policy file's path (or the policy's type) or the factory's name; source: the controller
     name, the loaded policy or the factory; label: what error messages call it (default name)."""
 
@@ -50,12 +51,16 @@ class Agent:
         return {"kind": self.kind, "name": self.name}
 
     def env_settings(self) -> dict:
-        """The env settings a policy was trained with (rates, look-ahead, action scale...);
-        {} for controllers and factories."""
+        """The env settings a policy was trained with (rates, look-ahead, action scale...), a
+        switcher's env settings; {} for controllers and factories."""
+        if self.kind == "switcher":
+            return dict(self.source.settings)
         return policy_file.env_settings(self.source) if self.kind == "policy" else {}
 
     def aircraft(self) -> str | None:
-        """The aircraft a policy was trained on, if its file says; else None."""
+        """The aircraft a policy (or a switcher's policies) was trained on, if its file says."""
+        if self.kind == "switcher":
+            return self.source.aircraft
         return policy_file.trained_aircraft(self.source) if self.kind == "policy" else None
 
     def policy_for(self, env: FlightEnv) -> Policy:
@@ -63,6 +68,8 @@ class Agent:
         outputs do not fit the env)."""
         if self.kind == "controller":
             return make_controller(self.source, env)
+        if self.kind == "switcher":
+            return self.source.policy_for(env)
         if self.kind == "policy":
             e = env.unwrapped
             policy_file.check_interface(self.source, e.obs_layout, e.n_act, e.config.aircraft,
@@ -85,17 +92,27 @@ def load_policy_file(path: str | os.PathLike) -> Any:
     return policy_file.load_policy(path)
 
 
+def load_switcher_file(path: str | os.PathLike) -> Any:
+    """A switcher file (`flightrl.evaluation.switcher`); FileNotFoundError if there is none."""
+    from flightrl.evaluation.switcher import load_switcher
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such switcher file")
+    return load_switcher(path)
+
+
 def resolve_agent(source: AgentSource | Agent) -> Agent:
     """The `Agent` of a source (see the module docstring); a policy file is loaded here."""
     if isinstance(source, Agent):
         return source
-    if isinstance(source, os.PathLike):
-        return Agent("policy", os.fspath(source), load_policy_file(source))
+    if isinstance(source, str) and source in CONTROLLERS:
+        return Agent("controller", source, source)
+    if isinstance(source, os.PathLike) or (isinstance(source, str) and _looks_like_path(source)):
+        path = os.fspath(source)
+        if Path(path).suffix == ".toml":
+            return Agent("switcher", path, load_switcher_file(path))
+        return Agent("policy", path, load_policy_file(path))
     if isinstance(source, str):
-        if source in CONTROLLERS:
-            return Agent("controller", source, source)
-        if _looks_like_path(source):
-            return Agent("policy", source, load_policy_file(source))
         raise ValueError(f"unknown controller {source!r}; available: {', '.join(CONTROLLERS)}")
     if policy_file.is_policy(source):
         return Agent("policy", type(source).__name__, source, label="policy")
