@@ -320,3 +320,33 @@ def test_an_attitude_piece_is_not_flown_by_holding_the_point_upright():
     assert strict["piece_att_rms_deg"] == pytest.approx(80.0)
     flown = episode_metrics(still, "aerobatic", t_start=0.0, t_end=3.0, max_att_rms_deg=30.0)
     assert flown["success"] == 1.0 and flown["piece_att_rms_deg"] == pytest.approx(0.0, abs=1e-6)
+
+
+def _flown_exactly(spec: str, lead_in_s: float = 1.0) -> tuple[Track, object]:
+    """A track that flies the reference perfectly (after a hover lead-in), at 50 Hz."""
+    ref = make(spec)
+    t = np.arange(0.0, lead_in_s + ref.duration, 0.02)
+    s = ref.sample(np.maximum(t - lead_in_s, 0.0))
+    return Track(t=t, pos=s.pos.copy(), ref_pos=s.pos, vel=s.vel.copy(), ref_vel=s.vel,
+                 quat=s.quat.copy(), ref_quat=s.quat, rates=s.rates, ref_rates=s.rates), ref
+
+
+def test_a_show_is_a_success_only_when_every_piece_is_by_its_own_rule():
+    spec = "airshow:program=flip:flip_time=1+tail-in-funnel:radius=5;speed=5.3;laps=1,gap=1"
+    tr, ref = _flown_exactly(spec)
+    assert kind_of(ref) == "airshow"
+    opts = metric_options(ref, "airshow", 1.0, "calm", {"success_threshold": 1.0})
+    assert [p["name"] for p in opts["pieces"]] == ["flip", "tail-in-funnel"]
+    assert opts["pieces"][1]["kind"] == "aerobatic"  # AS6's rule: the suite entry's kind
+    m = episode_metrics(tr, "airshow", **opts)
+    assert m["pieces_ok"] == 2 and m["success"] == 1.0
+    # Fall 2.5 m during the funnel (its rule: < 2 m lost) and climb back: the mean error stays
+    # under the show's 1 m, the flip is still fine, the show is not.
+    p = opts["pieces"][1]
+    span = (tr.t > p["t0"] + 3) & (tr.t < p["t1"] - 3)
+    dip = np.zeros(len(tr.t))
+    dip[span] = 2.5 * np.sin(np.pi * np.linspace(0, 1, span.sum()))
+    fallen = dataclasses.replace(tr, pos=tr.pos - np.outer(dip, [0, 0, 1]))
+    m = episode_metrics(fallen, "airshow", **opts)
+    assert m["pos_mean_m"] < 1.0
+    assert (m["piece1_success"], m["piece2_success"], m["pieces_ok"], m["success"]) == (1, 0, 1, 0)

@@ -263,7 +263,7 @@ def test_every_metric_is_documented():
     "kwargs, match",
     [
         ({"kind": "loop"}, r"kind='loop'; valid: \['tracking', 'step', 'flip', 'inverted', 'aerobatic', "
-                          r"'autorotation'\]"),
+                          r"'autorotation', 'airshow'\]"),
         ({"kind": "tracking", "axis": "x"}, r"unknown option\(s\) \['axis'\].*valid: \["),
         ({"kind": "step", "axis": "roll"}, r"axis='roll'; valid: \['x', 'y', 'z', 'yaw'\]"),
         ({"kind": "step"}, r"no step found"),

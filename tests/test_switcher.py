@@ -91,6 +91,7 @@ def test_the_eval_command_flies_a_switcher_on_a_show(tmp_path, capsys):
     assert result["agent"] == {"kind": "switcher", "name": str(show)}
     show_run = result["manoeuvres"]["airshow"]["aggregate"]
     assert show_run["crash_count"] == 0 and show_run["metrics"]["pos_rmse_m"]["mean"] < 1.0
+    assert show_run["metrics"]["pieces_ok"]["mean"] == 2 and show_run["success_count"] == 1
     assert len(list((out / "flights").glob("*.npz"))) == 1
 
 

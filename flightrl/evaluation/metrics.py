@@ -89,6 +89,12 @@ env's ground contact, which ends the episode (the crash height, just above the s
   max_touchdown_tilt_deg and rpm_min >= min_rpm. ``crashed`` is 0 for a touchdown within the
   speed and tilt bounds (the ground contact is the landing), 1 for any other end by a crash.
 
+kind = "airshow" (a show of pieces; opts pieces: one dict per piece, {"name", "kind", "t0", "t1",
+"opts"}: its metric kind, its span [t0, t1] in s and its own options, required):
+- ``pieces_ok``: the number of pieces that are a success by their own rules, each scored on the
+  track over its span as if it were flown alone; ``piece<k>_success`` (k from 1) each.
+- ``success``: not crashed, pos_mean_m < success_threshold and every piece a success.
+
 Common opts: success_threshold (m), max_horizontal_m, max_vertical_m (m, default None: no bound), window (t0, t1) in s (every metric is computed on that part
 of the track only), event_t (s), recovery_band (m), sat_level (default 0.999).
 
@@ -109,7 +115,7 @@ import numpy as np
 from flightrl.flightlog import FlightLog
 from flightrl.frames import geodesic_angle, quat_to_euler, quat_to_rotmat, tilt_angle
 
-KINDS = ("tracking", "step", "flip", "inverted", "aerobatic", "autorotation")
+KINDS = ("tracking", "step", "flip", "inverted", "aerobatic", "autorotation", "airshow")
 HIGHER_IS_BETTER = frozenset({"success"})
 
 _COMMON_OPTS = {"success_threshold": 0.6, "window": None, "event_t": None, "recovery_band": 0.2,
@@ -124,6 +130,7 @@ _KIND_OPTS = {
                   "max_upside_down_s": None, "max_att_rms_deg": None},
     "autorotation": {"t_cut": None, "min_rpm": None, "max_touchdown_speed": 1.0,
                      "max_touchdown_tilt_deg": 20.0},
+    "airshow": {"pieces": None},
 }
 _AXES = ("x", "y", "z", "yaw")
 
@@ -513,7 +520,29 @@ def episode_metrics(track: Track, kind: str = "tracking", **opts) -> dict[str, f
         m.update(_aerobatic(tr, o, float(m["pos_mean_m"])))
     elif kind == "autorotation":
         m.update(_autorotation(tr, o))
+    elif kind == "airshow":
+        m.update(_airshow(tr, o, m))
     return m
+
+
+def _airshow(tr: Track, o: dict, show: dict) -> dict[str, float]:
+    """Each piece scored by its own rules on its span of the track; success needs all of them."""
+    if not o["pieces"]:
+        raise ValueError("kind='airshow' needs opts pieces (one dict per piece)")
+    out: dict[str, float] = {}
+    for k, piece in enumerate(o["pieces"], start=1):
+        ok = 0.0
+        if float(tr.t[-1]) >= piece["t0"]:  # flown at least in part
+            part = replace(tr.window(piece["t0"], piece["t1"]),
+                           crashed=tr.crashed and float(tr.t[-1]) <= piece["t1"])
+            try:
+                ok = float(episode_metrics(part, piece["kind"], **piece["opts"])["success"])
+            except ValueError:  # ended before the piece's own window: not flown
+                ok = 0.0
+        out[f"piece{k}_success"] = ok
+    out["pieces_ok"] = float(sum(out.values()))
+    out["success"] = float(bool(show["success"]) and out["pieces_ok"] == len(o["pieces"]))
+    return out
 
 
 def _t_quantile(p: float, dof: int) -> float:

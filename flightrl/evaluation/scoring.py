@@ -13,8 +13,10 @@ from typing import Any
 import numpy as np
 
 from flightrl.evaluation.metrics import episode_metrics, track
+from flightrl.evaluation.suites import PIECE_RULES
 from flightrl.flightlog import FlightLog
 from flightrl.manoeuvres import (
+    Airshow,
     Autorotation,
     Flip,
     Hurricane,
@@ -30,7 +32,9 @@ from flightrl.sim.wind import make_wind
 def kind_of(ref: Reference) -> str:
     """Metric kind of a reference: "step", "flip" (flips and rolls), "inverted" (inverted
     hover: success needs the hold flown upside down), "aerobatic" (tic-toc, loop, hurricane),
-    "autorotation" or "tracking"."""
+    "autorotation", "airshow" (every piece by its own rules) or "tracking"."""
+    if isinstance(ref, Airshow):
+        return "airshow"
     if isinstance(ref, Flip):
         return "flip"
     if isinstance(ref, TicToc | Loop | Hurricane):
@@ -70,6 +74,15 @@ def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
         o.update(t_start=lead_in_s + t0, t_end=lead_in_s + t1)
     elif kind == "autorotation" and isinstance(ref, Autorotation):
         o.update(t_cut=lead_in_s + float(ref.hold))
+    elif kind == "airshow" and isinstance(ref, Airshow):
+        o["pieces"] = []
+        for piece, t0 in zip(ref.pieces, ref.starts, strict=True):
+            start = lead_in_s + float(t0)
+            rule_kind, rule = PIECE_RULES.get(piece.name, ("", {}))
+            k = rule_kind or kind_of(piece)
+            o["pieces"].append({"name": piece.name, "kind": k, "t0": start,
+                                "t1": start + piece.duration,
+                                "opts": metric_options(piece, k, start, "calm", rule)})
     events = make_wind(wind).events
     if events and events[0].t_start < lead_in_s + ref.duration:
         o["event_t"] = float(events[0].t_start)  # the env applies wind on the episode clock

@@ -128,10 +128,10 @@ _SHOW = ("flip:flip_time=1+roll:flip_time=1+tic-toc+loop:speed=8;radius=5"
          "+tail-in-funnel:radius=5;speed=5.3;laps=2+hurricane:radius=5;speed=10;laps=2"
          "+inverted-hover:inverted_time=5;roll_time=1.5")
 AIRSHOW_SUITE: list[SuiteEntry] = [
-    # The whole show, the pieces 1 s of hover apart: a complete show is no crash and a mean
-    # error under 1 m over its ~75 s (the pieces' own rules are AS1-AS9).
+    # The whole show, the pieces 1 s of hover apart: a complete show is no crash, a mean error
+    # under 1 m over its ~75 s and every piece a success by its own rule (AS1-AS9, PIECE_RULES).
     SuiteEntry("AS0", f"airshow:program={_SHOW},gap=1", "airshow: 7 pieces",
-               options={"success_threshold": 1.0}, headline=("pos_max_m", "att_rms_deg")),
+               options={"success_threshold": 1.0}, headline=("pieces_ok", "pos_max_m", "att_rms_deg")),
     # Flip and roll, one turn in 1 s: the rc-heli bar (end within 1 m, < 2 m of height lost).
     SuiteEntry("AS1", "flip:n=1,flip_time=1", "flip, 1 s", options=_HELI_FLIP,
                position_defined=False),
@@ -170,6 +170,11 @@ AIRSHOW_SUITE: list[SuiteEntry] = [
                headline=("touchdown_speed_mps", "rpm_min", "touchdown_tilt_deg"),
                env={"origin_agl": 25.0}),
 ]
+
+# Each airshow piece's rule by its manoeuvre name (AS1-AS9): (metric kind, "" for the
+# reference's own, and options). A show (AS0) scores every piece with its rule.
+PIECE_RULES: dict[str, tuple[str, dict[str, Any]]] = {
+    e.spec.partition(":")[0]: (e.kind, dict(e.options)) for e in AIRSHOW_SUITE[1:]}
 
 # Full-size helicopter (ah1s): hover mission-task elements after ADS-33E-PRF (desired performance,
 # good visual environment), in SI with the feet noted. The bounds are on the error from the
@@ -270,6 +275,7 @@ DEFAULT_HEADLINE: dict[str, tuple[str, ...]] = {
     "inverted": ("inverted_s", "inverted_tilt_max_deg", "inverted_pos_rmse_m"),
     "aerobatic": ("alt_loss_m", "end_dist_m", "upside_down_s"),
     "autorotation": ("touchdown_speed_mps", "rpm_min", "touchdown_tilt_deg"),
+    "airshow": ("pieces_ok", "pos_max_m"),
 }
 
 
