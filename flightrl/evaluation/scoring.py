@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from flightrl.evaluation.metrics import episode_metrics, track
-from flightrl.evaluation.suites import PIECE_RULES
+from flightrl.evaluation.suites import PIECE_RULES, SHOW_THRESHOLD
 from flightrl.flightlog import FlightLog
 from flightrl.manoeuvres import (
     Airshow,
@@ -75,6 +75,7 @@ def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
     elif kind == "autorotation" and isinstance(ref, Autorotation):
         o.update(t_cut=lead_in_s + float(ref.hold))
     elif kind == "airshow" and isinstance(ref, Airshow):
+        o["success_threshold"] = SHOW_THRESHOLD
         o["pieces"] = []
         for piece, t0 in zip(ref.pieces, ref.starts, strict=True):
             start = lead_in_s + float(t0)

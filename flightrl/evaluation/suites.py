@@ -129,9 +129,10 @@ _SHOW = ("flip:flip_time=1+roll:flip_time=1+tic-toc+loop:speed=8;radius=5"
          "+inverted-hover:inverted_time=5;roll_time=1.5")
 AIRSHOW_SUITE: list[SuiteEntry] = [
     # The whole show, the pieces 1 s of hover apart: a complete show is no crash, a mean error
-    # under 1 m over its ~75 s and every piece a success by its own rule (AS1-AS9, PIECE_RULES).
+    # under 1 m over its ~75 s (SHOW_THRESHOLD) and every piece a success by its own rule
+    # (AS1-AS9, PIECE_RULES).
     SuiteEntry("AS0", f"airshow:program={_SHOW},gap=1", "airshow: 7 pieces",
-               options={"success_threshold": 1.0}, headline=("pieces_ok", "pos_max_m", "att_rms_deg")),
+               headline=("pieces_ok", "pos_max_m", "att_rms_deg")),
     # Flip and roll, one turn in 1 s: the rc-heli bar (end within 1 m, < 2 m of height lost).
     SuiteEntry("AS1", "flip:n=1,flip_time=1", "flip, 1 s", options=_HELI_FLIP,
                position_defined=False),
@@ -173,6 +174,7 @@ AIRSHOW_SUITE: list[SuiteEntry] = [
 
 # Each airshow piece's rule by its manoeuvre name (AS1-AS9): (metric kind, "" for the
 # reference's own, and options). A show (AS0) scores every piece with its rule.
+SHOW_THRESHOLD = 1.0  # m, the mean error under which a show (AS0, any airshow reference) may pass
 PIECE_RULES: dict[str, tuple[str, dict[str, Any]]] = {
     e.spec.partition(":")[0]: (e.kind, dict(e.options)) for e in AIRSHOW_SUITE[1:]}
 
