@@ -119,3 +119,10 @@ def test_a_switcher_flies_only_an_airshow(tmp_path, capsys):
     assert main(["eval", "--policy", str(show), "--manoeuvre", "flip:flip_time=1", "--episodes", "1",
                  "--out", str(tmp_path / "eval")]) == 2
     assert "a switcher flies an airshow" in capsys.readouterr().err
+
+
+def test_the_shipped_switcher_file_names_policies_that_load():
+    switcher = resolve_agent(POLICIES.parent / "shows" / "heli-switcher.toml")
+    assert switcher.kind == "switcher" and switcher.aircraft() == "rc-heli"
+    assert {"flip", "roll", "nose-in-funnel", "tail-in-funnel", "inverted-hover",
+            "default"} <= set(switcher.source.policies)
