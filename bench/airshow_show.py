@@ -9,14 +9,15 @@ blueprint) and draws a still of it.
 
     python bench/airshow_show.py --episodes 20
 
-Writes OUT.md (default bench/results/airshow_show.md), OUT.png (the still), and the flights,
-eval.json files and the .rrd under --work (default logs/airshow_show).
+Writes OUT.md (default bench/results/airshow_show.md), OUT.png (the still), OUT.rrd (the
+recording), and the flights and eval.json files under --work (default logs/airshow_show).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -82,11 +83,12 @@ def main() -> int:
     work, out = ROOT / args.work, ROOT / args.out
     learned = _eval(["--policy", args.switcher], args.show, args.episodes, work / "switcher")
     pid = _eval(["--controller", "pid"], args.show, args.episodes, work / "pid")
-    flight = ROOT / learned["episodes"][0]["flight_log"]
+    flight = work / "switcher" / learned["episodes"][0]["flight_log"]  # relative to its eval
     subprocess.run([sys.executable, "-m", "flightrl.cli", "replay", str(flight), "--rerun", "save",
                     "--force", "--out", str(work / "switcher")], check=True, cwd=ROOT,
                    stdout=subprocess.DEVNULL)
-    rrd = sorted((work / "switcher" / "rerun").glob("*.rrd"))[0]
+    rrd = out.with_suffix(".rrd")
+    shutil.copyfile(sorted((work / "switcher" / "rerun").glob("*.rrd"))[0], rrd)
     t_still = _still(flight, out.with_suffix(".png"))
     lines = [
         "# The helicopter airshow, flown by one learned policy per piece",
