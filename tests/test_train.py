@@ -202,6 +202,18 @@ def test_caps_and_attitude_lookahead_train_and_evaluate(tmp_path):
     assert len(entry["episodes"]) == 1 and entry["episodes"][0]["steps"] > 0
 
 
+def test_a_run_started_high_up_evaluates_from_the_same_height(tmp_path):
+    """The training-time evaluation flies from the run's `origin_agl`: a reference that
+    descends further than the aircraft's default start height (a 4 m descent from the
+    quadrotor's 2 m) trains and is evaluated without flying into the ground."""
+    cfg = tmp_path / "high.toml"
+    cfg.write_text(FAST.format(steps=600, logdir=tmp_path / "logs").replace(
+        'manoeuvre = "hover:duration=2"', 'manoeuvre = "step:dz=-4,at=0.5,smooth=1,hold=0.5"\norigin_agl = 6.0'))
+    assert main(["train", "--config", str(cfg), "--run", "high", "--no-progress"]) == 0
+    evals = _rows(tmp_path / "logs" / "high", "eval")
+    assert evals and all(r["episodes"] == 1 for r in evals)
+
+
 def test_an_asymmetric_critic_trains_and_its_policy_needs_only_the_actors_inputs(tmp_path):
     """With env.privileged the critics see the privileged block (wind, true errors, draws,
     rotor speeds) and the actor the 46 values before it; the policy file states those 46, and

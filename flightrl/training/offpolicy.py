@@ -492,8 +492,11 @@ class Trainer:
     def _eval_args(self) -> tuple:
         """`evaluate_actor`'s arguments after the actor."""
         t, e = self.cfg.train, self.cfg.env
+        settings = policy_env_settings(e)
+        if e.origin_agl is not None:  # a reference that descends needs the training start height
+            settings["origin_agl"] = e.origin_agl
         return (t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft, e.wind,
-                policy_env_settings(e), dataclasses.asdict(e.init))
+                settings, dataclasses.asdict(e.init))
 
     def _log_eval_event(self, step: int, which: str, ev: dict) -> None:
         """The evaluation's result in the run's Rerun event log."""
