@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-# The learned pieces: flip, roll, loop, the two funnels and the inverted hover, 3 s of hover
-# between them.
+# The learned pieces: flip, roll, loop, the two funnels, the hurricane and the inverted hover,
+# 3 s of hover between them.
 SHOW = ("airshow:program=flip:flip_time=1+roll:flip_time=1+loop:speed=8;radius=5"
         "+nose-in-funnel:radius=5;speed=5.3;laps=2+tail-in-funnel:radius=5;speed=5.3;laps=2"
-        "+inverted-hover:inverted_time=5;roll_time=1.5,gap=3")
+        "+hurricane:radius=5;speed=10;laps=2+inverted-hover:inverted_time=5;roll_time=1.5,gap=3")
 
 
 def _eval(who: list[str], show: str, episodes: int, out: Path) -> dict:
