@@ -100,6 +100,7 @@ def test_the_eval_command_flies_a_switcher_on_a_show(tmp_path, capsys):
     ('[policies]\nroll = "heli-roll.pt"\n', "no policy for piece 1 (flip) and no default"),
     ('[policies]\nflip = "missing.pt"\n', "no such policy file"),
     ('[policies]\nflip = 3\n', "must be a policy file path"),
+    ('[policies]\nflipp = "heli-flip.pt"\n', "policies.flipp: not a piece"),
     ('[policy]\nflip = "heli-flip.pt"\n', "one [policies] table"),
     ('[policies\n', "not a valid TOML file"),
 ])

@@ -24,14 +24,15 @@ the ones its own env would send.
 from __future__ import annotations
 
 import os
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 from flightrl.agents import policy_file
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
+from flightrl.manoeuvres import Airshow
 
 # The settings policies may differ in: the env takes the union (look-ahead) or the widest (range).
 UNION_KEYS = ("lookahead_att", "action_scale")
@@ -46,7 +47,7 @@ class Switcher:
         defaults = policy_file.env_settings_of(EnvConfig())  # what an older file leaves out
         settings = [{**defaults, **policy_file.env_settings(p)} for p in policies.values()]
         common = {k: v for k, v in settings[0].items() if k not in UNION_KEYS}
-        for (name, pol), s in zip(policies.items(), settings, strict=True):
+        for name, s in zip(policies, settings, strict=True):
             mine = {k: v for k, v in s.items() if k not in UNION_KEYS}
             diff = sorted(k for k in set(common) | set(mine) if common.get(k) != mine.get(k))
             if diff:
@@ -93,8 +94,9 @@ class _Flyer:
         index, prev = [], []
         for name, start, end in layout:
             if name not in blocks or blocks[name][1] - blocks[name][0] != end - start:
+                env_layout = [(n, *b) for n, b in blocks.items()]
                 raise ValueError(f"{label}: its observation block {name}:{end - start} is not in "
-                                 f"the show's env ({policy_file.layout_text(list((n, *b) for n, b in blocks.items()))})")
+                                 f"the show's env ({policy_file.layout_text(env_layout)})")
             if name == "prev_action":
                 prev = range(len(index), len(index) + end - start)
             index.extend(range(*blocks[name]))
@@ -142,8 +144,12 @@ def load_switcher(path: str | os.PathLike) -> Switcher:
     if extra or not isinstance(table, dict) or not table:
         raise ValueError(f"{path}: a switcher file has one [policies] table of piece = "
                          "\"policy.pt\" lines" + (f" (unknown: {', '.join(extra)})" if extra else ""))
+    pieces = sorted(n for n, c in Airshow.library.items() if c is not Airshow and not hasattr(c, "draw"))
     policies = {}
     for name, file in table.items():
+        if name != "default" and name not in pieces:
+            raise ValueError(f"{path}: policies.{name}: not a piece (a manoeuvre name, or "
+                             f"default); pieces: {', '.join(pieces)}")
         if not isinstance(file, str):
             raise ValueError(f"{path}: policies.{name} must be a policy file path (a string)")
         target = path.parent / file
