@@ -58,7 +58,8 @@ class Switcher:
                          "lookahead_att": any(s["lookahead_att"] for s in settings)}
         crafts = {policy_file.trained_aircraft(p) for p in policies.values()} - {None}
         if len(crafts) > 1:
-            raise ValueError(f"{path}: its policies fly different aircraft ({', '.join(sorted(crafts))})")
+            raise ValueError(f"{path}: its policies fly different aircraft "
+                             f"({', '.join(sorted(crafts))})")
         self.aircraft = crafts.pop() if crafts else None
 
     def policy_for(self, env: FlightEnv) -> SwitchedPolicy:
@@ -142,9 +143,11 @@ def load_switcher(path: str | os.PathLike) -> Switcher:
     extra = sorted(set(data) - {"policies"})
     table = data.get("policies")
     if extra or not isinstance(table, dict) or not table:
+        unknown = f" (unknown: {', '.join(extra)})" if extra else ""
         raise ValueError(f"{path}: a switcher file has one [policies] table of piece = "
-                         "\"policy.pt\" lines" + (f" (unknown: {', '.join(extra)})" if extra else ""))
-    pieces = sorted(n for n, c in Airshow.library.items() if c is not Airshow and not hasattr(c, "draw"))
+                         f"\"policy.pt\" lines{unknown}")
+    pieces = sorted(n for n, c in Airshow.library.items()
+                    if c is not Airshow and not hasattr(c, "draw"))  # as a program's pieces
     policies = {}
     for name, file in table.items():
         if name != "default" and name not in pieces:
