@@ -102,7 +102,7 @@ class TrainSettings:
     prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
     # Warm start: a run directory (its checkpoints/last.pt) or a checkpoint file whose networks
     # and optimiser moments this run starts from, exploring with that actor from step 0; the
-    # buffer, the counters and every schedule start fresh.
+    # counters and every schedule start fresh, the buffer too unless init_buffer.
     init_from: str = ""
     init_buffer: bool = False  # with init_from: its replay buffer too (and its capacity)
     # The bar: an evaluation with no crash and mean position RMSE <= bar_rmse (m). With
