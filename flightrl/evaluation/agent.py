@@ -29,6 +29,7 @@ import numpy as np
 from flightrl.agents import policy_file
 from flightrl.control.registry import CONTROLLERS, make_controller
 from flightrl.envs.flight_env import FlightEnv
+from flightrl.evaluation.switcher import load_switcher
 
 Policy = Callable[[np.ndarray], np.ndarray]
 AgentSource = str | os.PathLike | Callable[[FlightEnv], Policy]
@@ -36,9 +37,10 @@ AgentSource = str | os.PathLike | Callable[[FlightEnv], Policy]
 
 @dataclass(frozen=True)
 class Agent:
-    """A resolved agent. kind: "controller" | "policy" | "switcher" | "factory"; name: the controller name,
-    the policy file's path (or the policy's type) or the factory's name; source: the controller
-    name, the loaded policy or the factory; label: what error messages call it (default name)."""
+    """A resolved agent. kind: "controller" | "policy" | "switcher" | "factory"; name: the
+    controller name, the policy or switcher file's path (or the policy's type) or the factory's
+    name; source: the controller name, the loaded policy or switcher, or the factory; label:
+    what error messages call it (default name)."""
 
     kind: str
     name: str
@@ -94,8 +96,6 @@ def load_policy_file(path: str | os.PathLike) -> Any:
 
 def load_switcher_file(path: str | os.PathLike) -> Any:
     """A switcher file (`flightrl.evaluation.switcher`); FileNotFoundError if there is none."""
-    from flightrl.evaluation.switcher import load_switcher
-
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no such switcher file")
     return load_switcher(path)

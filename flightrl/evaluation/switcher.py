@@ -76,13 +76,11 @@ class Switcher:
                 raise ValueError(f"{self.path}: no policy for piece {k + 1} ({piece.name}) and no "
                                  f"default; it names {', '.join(self.policies)}")
             chosen.append(name)
-        gap = self.policies.get("default") and "default"
         blocks = {n: (s, t) for n, s, t in e.obs_layout}
         flyers = {name: _Flyer(self.policies[name], blocks, e.n_act, f"{self.path}: {name}")
-                  for name in set(chosen) | ({gap} if gap else set())}
+                  for name in set(chosen) | ({"default"} & set(self.policies))}
         ends = [t0 + p.duration for t0, p in zip(e.reference.starts, pieces, strict=True)]
-        return SwitchedPolicy(e, [flyers[name] for name in chosen], ends,
-                              flyers[gap] if gap else None)
+        return SwitchedPolicy(e, [flyers[name] for name in chosen], ends, flyers.get("default"))
 
 
 class _Flyer:
