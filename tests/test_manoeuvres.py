@@ -274,6 +274,26 @@ def test_flip_and_roll_rotate_2pi_n_in_place(spec, axis):
     assert s.rates[:, axis].max() == pytest.approx(2 * np.pi * n * 1.875 / (0.5 * n))
 
 
+def test_flip_with_gaps_turns_one_at_a_time_and_hovers_level_between():
+    ref = make("flip:n=3,gap=0.4")
+    assert ref.duration == pytest.approx(2 * 1.0 + 3 * 0.5 + 2 * 0.4)
+    windows = ref.turn_windows()
+    np.testing.assert_allclose(windows, [(1.0, 1.5), (1.9, 2.4), (2.8, 3.3)])
+    t = np.linspace(0, ref.duration, 30001)
+    s = ref.sample(t)
+    assert integrate(s.rates[:, 1], t) == pytest.approx(6 * np.pi, rel=1e-6)
+    for (_, end), (start, _) in zip(windows[:-1], windows[1:], strict=True):
+        between = (t > end + 1e-9) & (t < start - 1e-9)  # level and still between the turns
+        np.testing.assert_allclose(s.rates[between], 0.0, atol=1e-12)
+        np.testing.assert_allclose(np.abs(s.quat[between, 0]), 1.0, atol=1e-9)
+    # Each turn is its own min-jerk move: its peak rate is that of a single 0.5 s flip.
+    assert s.rates[:, 1].max() == pytest.approx(2 * np.pi * 1.875 / 0.5, rel=1e-4)
+    np.testing.assert_allclose(s.pos, 0.0)
+    # gap = 0 is the turns as one move, as before the parameter existed.
+    assert make("flip:n=3,gap=0").turn_windows() == [(1.0, 2.5)]
+    assert [label for _, label in ref.phases()].count("flip: upside down") == 3
+
+
 def test_positive_flip_is_nose_down():
     s = Flip().sample(1.1)  # early in the flip
     assert quat_to_euler(s.quat)[0, 1] > 0  # pitch + is nose down (FLU, about +y)

@@ -170,6 +170,32 @@ def test_flip_altitude_loss_and_success():
     assert math.isnan(short["flip_end_pos_err_m"]) and short["success"] == 0.0
 
 
+def test_separate_turns_are_scored_on_the_height_each_loses():
+    tr = _flip_track(dip=0.2, t0=2.0, dur=1.0, end=8.0)
+    second = (tr.t >= 4.0) & (tr.t <= 5.0)  # a second, deeper turn from a lower entry
+    tr.pos[second, 2] -= 0.1 + 0.35 * np.sin(math.pi * (tr.t[second] - 4.0))
+    tr.pos[tr.t > 5.0, 2] -= 0.1
+    turns = [(2.0, 3.0), (4.0, 5.0)]
+    m = episode_metrics(tr, kind="flip", t_start=2.0, t_end=5.0, turns=turns)
+    assert m["flip_turn_alt_loss_max_m"] == pytest.approx(0.35, abs=1e-3)
+    assert m["flip_alt_loss_m"] == pytest.approx(0.45, abs=1e-3)  # from the series' entry
+    assert m["flips_done"] == 2.0
+    assert m["success"] == 1.0
+    strict = episode_metrics(tr, kind="flip", t_start=2.0, t_end=5.0, turns=turns, max_turn_alt_loss=0.3)
+    assert strict["success"] == 0.0
+
+
+def test_a_ten_flip_series_is_scored_turn_by_turn_from_its_reference(tmp_path):
+    from flightrl.evaluation.scoring import metric_options
+    from flightrl.manoeuvres import make
+
+    o = metric_options(make("flip:n=10,gap=0.5"), "flip", lead_in_s=2.0, wind="calm")
+    assert len(o["turns"]) == 10
+    assert o["turns"][0] == pytest.approx((3.0, 3.5)) and o["turns"][-1] == pytest.approx((12.0, 12.5))
+    assert (o["t_start"], o["t_end"]) == pytest.approx((3.0, 12.5))
+    assert "turns" not in metric_options(make("flip:n=10"), "flip", lead_in_s=2.0, wind="calm")
+
+
 def test_climbing_flip_has_no_altitude_loss():
     m = episode_metrics(_flip_track(dip=-0.3), kind="flip", t_start=2.0, t_end=3.0)
     assert m["flip_alt_loss_m"] == 0.0

@@ -805,6 +805,7 @@ BAD_CONFIGS = [
     ("[train]\nenv_workers = -1\n", "env_workers"),
     ("[train]\ncurriculum_start = 0\n", "curriculum_start"),
     ("[train]\neval_manoeuvre = \"looping\"\n", "'looping'"),  # was: failed at the first eval
+    ("[train]\neval_wind = \"tornado\"\n", "tornado"),
     ("[agent]\nhidden = \"64\"\n", "agent.hidden"),
     ("[agent]\nhidden = [64, \"a\"]\n", "agent.hidden[1]"),
     ("[agent]\nhidden = []\n", "hidden"),

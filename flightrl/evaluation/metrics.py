@@ -51,8 +51,11 @@ max_alt_loss, hover_point):
 - ``flip_end_pos_err_m`` [m], ``flip_end_vel_err_mps`` [m/s]: |pos - ref_pos| and |vel - ref_vel|
   (ref_vel = 0 if absent) at t_end + after (default 0.5 s); NaN if the track ends before.
 - ``flip_end_dist_m`` [m]: distance at t_end + after from hover_point (default ref_pos there).
-- ``success``: not crashed, flip_end_dist_m <= radius (default 0.5 m) and flip_alt_loss_m <=
-  max_alt_loss (default 1.0 m).
+- opt turns: [(start, end)] s of each separate turn (a flip with gaps between its turns):
+  ``flip_turn_alt_loss_max_m`` [m], the most height a turn loses, from its start to the next
+  turn's (the last: to t_end), and ``flips_done``, the turns the track reached.
+- ``success``: not crashed, flip_end_dist_m <= radius (default 0.5 m), flip_alt_loss_m <=
+  max_alt_loss (default 1.0 m) and, when given, flip_turn_alt_loss_max_m <= max_turn_alt_loss.
 
 kind = "inverted" (opts t_start, t_end: the reference's upside-down hold in s, required;
 max_tilt_deg default 30, rmse default 0.5 m). "Upside down" means the body z axis is within
@@ -124,7 +127,7 @@ _KIND_OPTS = {
     "tracking": {},
     "step": {"axis": "x", "t_step": None, "band": None, "ss_window": 1.0, "max_settle_s": None},
     "flip": {"t_start": None, "t_end": None, "after": 0.5, "radius": 0.5, "max_alt_loss": 1.0,
-             "hover_point": None},
+             "hover_point": None, "turns": None, "max_turn_alt_loss": None},
     "inverted": {"t_start": None, "t_end": None, "max_tilt_deg": 30.0, "rmse": 0.5},
     "aerobatic": {"t_start": None, "t_end": None, "after": 0.5, "radius": 1.0, "max_alt_loss": 2.0,
                   "max_upside_down_s": None, "max_att_rms_deg": None},
@@ -373,6 +376,17 @@ def _flip(tr: Track, o: dict) -> dict[str, float]:
     win = (t >= t0) & (t <= t1)
     z_min = min(z0, float(tr.pos[win, 2].min())) if win.any() else z0
     m = {"flip_alt_loss_m": z0 - z_min}
+    if o["turns"]:  # separate turns: the height each loses from its own entry to the next one's
+        starts = [float(a) for a, _ in o["turns"]] + [t1]
+        losses = []
+        for a, b in zip(starts[:-1], starts[1:], strict=True):
+            if not a <= t[-1]:
+                break  # the track ended (a crash) before this turn
+            za = float(np.interp(a, t, tr.pos[:, 2]))
+            span = (t >= a) & (t <= b)
+            losses.append(za - min(za, float(tr.pos[span, 2].min())) if span.any() else 0.0)
+        m["flip_turn_alt_loss_max_m"] = max(losses) if losses else float("nan")
+        m["flips_done"] = float(len(losses))
     if tr.rates is not None:
         m["flip_peak_rate_radps"] = float(np.linalg.norm(tr.rates[win], axis=1).max()) if win.any() else 0.0
     tc = t1 + o["after"]
@@ -393,6 +407,7 @@ def _flip(tr: Track, o: dict) -> dict[str, float]:
         not tr.crashed
         and m["flip_end_dist_m"] <= o["radius"]  # False for NaN
         and m["flip_alt_loss_m"] <= o["max_alt_loss"]
+        and (o["max_turn_alt_loss"] is None or m["flip_turn_alt_loss_max_m"] <= o["max_turn_alt_loss"])
     )
     return m
 

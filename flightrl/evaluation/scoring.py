@@ -62,8 +62,10 @@ def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
     if kind == "step" and isinstance(ref, Step):
         o.update(axis=_step_axis(ref), t_step=lead_in_s + float(ref.at))
     elif kind == "flip" and isinstance(ref, Flip):
-        o.update(t_start=lead_in_s + float(ref.hold),
-                 t_end=lead_in_s + float(ref.hold) + int(ref.n) * float(ref.flip_time))
+        windows = [(lead_in_s + a, lead_in_s + b) for a, b in ref.turn_windows()]
+        o.update(t_start=windows[0][0], t_end=windows[-1][1])
+        if len(windows) > 1:
+            o["turns"] = windows
     elif kind == "inverted" and isinstance(ref, InvertedHover):
         t_in = lead_in_s + float(ref.hold) + float(ref.roll_time)  # rolled over: the hold starts
         o.update(t_start=t_in, t_end=t_in + float(ref.inverted_time))

@@ -91,6 +91,10 @@ STANDARD_SUITE: list[SuiteEntry] = [
     # Ten consecutive flips (5 s of flipping): back within 1 m, under 0.3 m of height lost per flip.
     SuiteEntry("Q8e", "flip:n=10", "in-place flip x10", options={"radius": 1.0, "max_alt_loss": 3.0},
                position_defined=False),
+    # The same ten flips 0.5 s apart: each turn may lose at most 0.3 m from its own entry, and
+    # the series at most 1 m below where it began (the height is climbed back between turns).
+    SuiteEntry("Q8f", "flip:n=10,gap=0.5", "in-place flip x10, 0.5 s apart",
+               options={"max_turn_alt_loss": 0.3}, position_defined=False),
 ]
 
 # Small RC helicopter (H0-H5), on rc-heli. Flip/roll success by the helicopter bar: back within

@@ -39,8 +39,10 @@ def _about_axis(
 class Flip(Manoeuvre):
     """In-place forward flip: n turns about body y (min-jerk angle), position held.
 
-    q(t) = q0 * exp(1/2 th(t) e_y) with th going 0 -> 2 pi n in n * flip_time s (positive about
-    FLU +y is nose down, i.e. a forward flip).
+    q(t) = q0 * exp(1/2 th(t) e_y) with th going 0 -> 2 pi n (positive about FLU +y is nose down,
+    i.e. a forward flip). With gap = 0 the n turns are one min-jerk move over n * flip_time s;
+    with gap > 0 each turn is its own min-jerk move of flip_time s, and the turns are gap s of
+    level hover apart (time to climb back what a turn lost).
     """
 
     name: ClassVar[str] = "flip"
@@ -48,21 +50,34 @@ class Flip(Manoeuvre):
     n: int = param(1, "", "number of full turns", low=1)
     flip_time: float = param(0.5, "s", "time per turn", low=0.0, strict=True)
     hold: float = param(1.0, "s", "hover before and after", low=0.0)
+    gap: float = param(0.0, "s", "level hover between turns (0: the turns run into one)", low=0.0)
 
     def _setup(self) -> None:
-        self.duration = 2.0 * self.hold + self.n * self.flip_time
+        self.duration = 2.0 * self.hold + self.n * self.flip_time + (self.n - 1) * self.gap
+
+    def turn_windows(self) -> list[tuple[float, float]]:
+        """[start, end] of each separate turn in s (gap = 0: one window for all n turns)."""
+        if self.gap == 0.0:
+            return [(self.hold, self.hold + self.n * self.flip_time)]
+        period = self.flip_time + self.gap
+        return [(self.hold + k * period, self.hold + k * period + self.flip_time)
+                for k in range(self.n)]
 
     def _sample(self, t: np.ndarray) -> RefSample:
-        s, s1, _, _ = blend_move(t, self.hold, self.n * self.flip_time)
-        turn = 2.0 * np.pi * self.n
-        return _about_axis(t, self.axis, turn * s, turn * s1)
+        windows = self.turn_windows()
+        turn = 2.0 * np.pi * self.n / len(windows)  # rad per window
+        angle, rate = np.zeros(len(t)), np.zeros(len(t))
+        for t0, t1 in windows:
+            s, s1, _, _ = blend_move(t, t0, t1 - t0)
+            angle, rate = angle + turn * s, rate + turn * s1
+        return _about_axis(t, self.axis, angle, rate)
 
     def phases(self) -> list[tuple[float, str]]:
         """Start and end of the turns, and each time the reference is upside down."""
-        t0, t1 = self.hold, self.hold + self.n * self.flip_time
+        t0, t1 = self.hold, self.duration - self.hold
         turns = f"{self.n} turn{'s' if self.n > 1 else ''}"
         out = [(t0, f"{self.name} starts ({turns} in {t1 - t0:g} s)")]
-        for t, down in inverted_crossings(self, t0, t1):
+        for t, down in inverted_crossings(self, t0, t1, n=min(max(2001, 400 * self.n), 100_001)):
             out.append((t, f"{self.name}: {'upside down' if down else 'upright again'}"))
         return out + [(t1, f"{self.name} ends (hover {self.hold:g} s)")]
 

@@ -87,6 +87,7 @@ class TrainSettings:
     eval_async: bool = True  # fly evaluation rounds in a process of their own while training goes on
     eval_episodes: int = 5
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
+    eval_wind: str = ""  # "" = the training wind; e.g. "calm" to select policies on calm precision
     checkpoint_every: int = 20_000
     save_buffer: bool = True
     log_every: int = 1_000
@@ -327,6 +328,10 @@ class Trainer:
             from flightrl.manoeuvres import make
 
             make(t.eval_manoeuvre)
+        if t.eval_wind:
+            from flightrl.sim.wind import make_wind
+
+            make_wind(t.eval_wind)
         # With env.privileged the critics see the privileged block too, the actor what a policy
         # file's env gives it (every block before it): an asymmetric actor-critic.
         self.actor_layout = [x for x in self.obs_layout if x[0] != "privileged"]
@@ -495,7 +500,7 @@ class Trainer:
         settings = policy_env_settings(e)
         if e.origin_agl is not None:  # a reference that descends needs the training start height
             settings["origin_agl"] = e.origin_agl
-        return (t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft, e.wind,
+        return (t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft, t.eval_wind or e.wind,
                 settings, dataclasses.asdict(e.init))
 
     def _log_eval_event(self, step: int, which: str, ev: dict) -> None:
@@ -513,7 +518,7 @@ class Trainer:
 
         t, e = self.cfg.train, self.cfg.env
         env = FlightEnv(config=dataclasses.replace(e, manoeuvre=t.eval_manoeuvre or e.manoeuvre,
-                                                   lead_in_s=2.0))
+                                                   wind=t.eval_wind or e.wind, lead_in_s=2.0))
         seen: list[np.ndarray] = []
 
         def policy(obs):
