@@ -1,5 +1,5 @@
-"""The `flightrl` command line: fly | manoeuvres | aircraft | train | eval | replay | sweep |
-plot | export.
+"""The `flightrl` command line: fly | manoeuvres | aircraft | train | distill | eval | replay |
+sweep | plot | export.
 
 Each subcommand lives in a module with `register_cli(subparsers)` (`COMMAND_MODULES`, in the
 order `flightrl --help` lists them); this module builds the parser and runs the command. Bad
@@ -32,6 +32,7 @@ COMMAND_MODULES: tuple[str | tuple[str, ...], ...] = (
     "flightrl.cli.fly",
     "flightrl.cli.info",
     "flightrl.cli.train",
+    "flightrl.cli.distill",
     "flightrl.cli.eval",
     "flightrl.cli.replay",
     "flightrl.cli.sweep",
