@@ -214,6 +214,34 @@ def test_a_run_started_high_up_evaluates_from_the_same_height(tmp_path):
     assert evals and all(r["episodes"] == 1 for r in evals)
 
 
+def test_rounds_can_be_kept_and_evaluated_in_another_wind(tmp_path):
+    """`keep_policies` keeps both actors of every round, each file naming its step and actor;
+    `eval_wind` flies the rounds in calm air while training flies in a breeze."""
+    cfg = tmp_path / "keep.toml"
+    cfg.write_text(FAST.format(steps=2000, logdir=tmp_path / "logs").replace(
+        "logdir =", 'keep_policies = true\neval_wind = "calm"\nlogdir =').replace(
+        'manoeuvre = "hover:duration=2"', 'manoeuvre = "hover:duration=2"\nwind = "steady:speed=4"'))
+    assert main(["train", "--config", str(cfg), "--run", "keep", "--no-progress"]) == 0
+    run = tmp_path / "logs" / "keep"
+    steps = [r["step"] for r in _rows(run, "eval") if r["actor"] == "online"]
+    kept = sorted(p.name for p in (run / "rounds").iterdir())
+    assert kept == sorted(f"policy-{s}-{a}.pt" for s in steps for a in ("online", "target"))
+    last = load_policy(run / "rounds" / f"policy-{steps[-1]}-target.pt")
+    assert last.extra["step"] == steps[-1] and last.extra["actor"] == "target"
+    resolved = resolve_config(str(run / "config.toml"))
+    assert resolved.train.eval_wind == "calm"
+    # The round's episodes flew calm: the eval row's RMSE is that of the kept actor in calm air.
+    import dataclasses
+
+    from flightrl.evaluation.runner import evaluate
+
+    rmse = [r["pos_rmse_m"] for r in _rows(run, "eval")
+            if r["step"] == steps[-1] and r["actor"] == "target"][0]
+    calm = evaluate(str(run / "rounds" / f"policy-{steps[-1]}-target.pt"), "hover:duration=2",
+                    episodes=1, seed=10_000, init=dataclasses.asdict(resolved.env.init))
+    assert calm["aggregate"]["metrics"]["pos_rmse_m"]["mean"] == pytest.approx(rmse, rel=1e-6)
+
+
 def test_an_asymmetric_critic_trains_and_its_policy_needs_only_the_actors_inputs(tmp_path):
     """With env.privileged the critics see the privileged block (wind, true errors, draws,
     rotor speeds) and the actor the 46 values before it; the policy file states those 46, and

@@ -10,6 +10,7 @@ The run directory `logs/<run>/` holds:
                       buffer-<step>.npz (the replay buffer), written atomically
     policy.pt         the best policy by evaluation (actor + observation spec), for `flightrl eval`
     policy_last.pt    the latest policy
+    rounds/           with train.keep_policies: policy-<step>-<online|target>.pt of every round
     eval/             evaluation flight logs and recordings
     lock              while a run is on: its pid (see `flightrl.training.loop.RunLock`)
 
@@ -88,6 +89,7 @@ class TrainSettings:
     eval_episodes: int = 5
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
     eval_wind: str = ""  # "" = the training wind; e.g. "calm" to select policies on calm precision
+    keep_policies: bool = False  # also keep every round's actors, rounds/policy-<step>-<actor>.pt
     checkpoint_every: int = 20_000
     save_buffer: bool = True
     log_every: int = 1_000
@@ -441,6 +443,11 @@ class Trainer:
         save = self.agent.save_policy
         save(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]),
              weights=weights["online"])
+        if self.cfg.train.keep_policies:  # for choosing a policy on a validation set later
+            (self.run_dir / "rounds").mkdir(exist_ok=True)
+            for which, ev in evals.items():
+                save(self.run_dir / "rounds" / f"policy-{step}-{which}.pt",
+                     self._policy_extra(step, ev, actor=which), weights=weights[which])
         which = max(evals, key=lambda k: eval_score(evals[k]))
         if eval_score(evals[which]) > self.best:
             self.best = eval_score(evals[which])
