@@ -1,11 +1,12 @@
-"""The helicopter airshow flown by learned policies, one per piece, against the PID.
+"""The helicopter airshow flown by learned policies, against the PID.
 
-Flies a show of airshow pieces on rc-heli with a switcher file (`flightrl eval --policy
-SHOW.toml`: each piece flown by its own policy, the hover gaps by the hover policy) and with the
-PID, on the same seeded episodes, and scores each show as the airshow suite scores AS0: no
-crash, mean error under 1 m and every piece a success by its own rule (the suite's AS1-AS9).
-Then it records episode 0 of the switcher to Rerun (`flightrl replay --rerun save`, with the
-blueprint) and draws a still of it.
+Flies a show of airshow pieces on rc-heli with one policy for the whole show (`--policy`, by
+default `policies/heli-show.pt`, distilled from the switcher by `flightrl distill`), with a
+switcher file (`flightrl eval --policy SHOW.toml`: each piece flown by its own policy, the hover
+gaps by the hover policy) and with the PID, on the same seeded episodes, and scores each show as
+the airshow suite scores AS0: no crash, mean error under 1 m and every piece a success by its
+own rule (the suite's AS1-AS9). Then it records episode 0 of the one policy to Rerun (`flightrl
+replay --rerun save`, with the blueprint) and draws a still of it.
 
     python bench/airshow_show.py --episodes 20
 
@@ -72,6 +73,8 @@ def _still(flight: Path, out_png: Path) -> float:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default="policies/heli-show.pt",
+                   help="one policy for the whole show ('' = none)")
     p.add_argument("--switcher", default="shows/heli-switcher.toml", help="switcher file")
     p.add_argument("--show", default=SHOW, help="the airshow spec flown")
     p.add_argument("--episodes", type=int, default=20, help="seeded episodes per agent")
@@ -82,22 +85,33 @@ def main() -> int:
 
     pieces = [piece.name for piece in make(args.show).pieces]
     work, out = ROOT / args.work, ROOT / args.out
+    rows, first = [], None
+    if args.policy:
+        single = _eval(["--policy", args.policy], args.show, args.episodes, work / "policy")
+        rows.append(_row(f"one policy (`{args.policy}`)", single, pieces))
+        first = (work / "policy", single)
     learned = _eval(["--policy", args.switcher], args.show, args.episodes, work / "switcher")
+    rows.append(_row(f"switcher (`{args.switcher}`), one policy per piece", learned, pieces))
+    first = first or (work / "switcher", learned)
     pid = _eval(["--controller", "pid"], args.show, args.episodes, work / "pid")
-    flight = work / "switcher" / learned["episodes"][0]["flight_log"]  # relative to its eval
+    rows.append(_row("PID", pid, pieces))
+    flight = first[0] / first[1]["episodes"][0]["flight_log"]  # relative to its eval
     subprocess.run([sys.executable, "-m", "flightrl.cli", "replay", str(flight), "--rerun", "save",
-                    "--force", "--out", str(work / "switcher")], check=True, cwd=ROOT,
+                    "--force", "--out", str(first[0])], check=True, cwd=ROOT,
                    stdout=subprocess.DEVNULL)
     rrd = out.with_suffix(".rrd")
-    shutil.copyfile(sorted((work / "switcher" / "rerun").glob("*.rrd"))[0], rrd)
+    shutil.copyfile(sorted((first[0] / "rerun").glob("*.rrd"))[0], rrd)
     t_still = _still(flight, out.with_suffix(".png"))
     lines = [
-        "# The helicopter airshow, flown by one learned policy per piece",
+        "# The helicopter airshow, flown by learned policies",
         "",
         f"- command: `python bench/airshow_show.py --episodes {args.episodes}`",
         f"- show: `{args.show}` (rc-heli, {args.episodes} seeded episodes, seeds 0-{args.episodes - 1}, "
         "2 s hover lead-in, the default eval offsets)",
-        f"- learned: `flightrl eval --policy {args.switcher}` (each piece by its own policy, the "
+        (f"- one policy: `flightrl eval --policy {args.policy}` (one network for the whole show, "
+         "distilled from the switcher; policies/README.md has its command)" if args.policy else
+         "- one policy: not flown"),
+        f"- switcher: `flightrl eval --policy {args.switcher}` (each piece by its own policy, the "
         "hover gaps by the hover policy); baseline: the PID on the same episodes",
         "- a complete show: no crash, mean error < 1 m, and every piece a success by its own rule "
         "(the airshow suite's AS1-AS9: flips and rolls end within 1 m with < 2 m lost, funnels "
@@ -106,10 +120,9 @@ def main() -> int:
         "",
         "| agent | complete shows | crashes | " + " | ".join(pieces) + " | pos RMSE m |",
         "|---|---|---|" + "---|" * len(pieces) + "---|",
-        _row(f"switcher (`{args.switcher}`)", learned, pieces),
-        _row("PID", pid, pieces),
+        *rows,
         "",
-        f"Recording of episode 0 (blueprint included): `{rrd.relative_to(ROOT)}` "
+        f"Recording of episode 0 of the {'one policy' if args.policy else 'switcher'} (blueprint included): `{rrd.relative_to(ROOT)}` "
         f"(`rerun {rrd.relative_to(ROOT)}`). Still at t = {t_still:.1f} s, the moment it is most "
         "upside down, with the path flown so far and the reference (dashed):",
         "",
