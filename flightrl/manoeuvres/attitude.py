@@ -66,9 +66,10 @@ class Flip(Manoeuvre):
     def _sample(self, t: np.ndarray) -> RefSample:
         windows = self.turn_windows()
         turn = 2.0 * np.pi * self.n / len(windows)  # rad per window
+        move = self.flip_time * self.n / len(windows)  # s per window (not t1 - t0: rounding)
         angle, rate = np.zeros(len(t)), np.zeros(len(t))
-        for t0, t1 in windows:
-            s, s1, _, _ = blend_move(t, t0, t1 - t0)
+        for t0, _ in windows:
+            s, s1, _, _ = blend_move(t, t0, move)
             angle, rate = angle + turn * s, rate + turn * s1
         return _about_axis(t, self.axis, angle, rate)
 
