@@ -277,6 +277,20 @@ def test_autorotation_metric_scores_the_touchdown():
     assert airborne["success"] == 0.0 and np.isnan(airborne["touchdown_speed_mps"])
 
 
+def test_an_autorotation_outside_the_suite_is_scored_with_the_aircrafts_minimum_rpm():
+    """A training-time evaluation flies `autorotation` without the suite's options: the minimum
+    rotor speed comes from the aircraft, so an episode that ends in the air is scored (it used to
+    stop the run with "needs opts t_cut and min_rpm")."""
+    ref = make("autorotation:height=25,descent=7,flare=5")
+    opts = metric_options(ref, "autorotation", 2.0, "calm", aircraft="rc-heli")
+    assert opts["min_rpm"] == RC_HELI.min_rpm and opts["t_cut"] == pytest.approx(2.0 + ref.hold)
+    n = 100
+    airborne = _track(np.linspace(0.0, -20.0, n), np.full(n, -0.6), np.full(n, 1300.0), reason="")
+    assert episode_metrics(airborne, "autorotation", **opts)["success"] == 0.0
+    with pytest.raises(ValueError, match="min_rpm"):
+        episode_metrics(airborne, "autorotation", **metric_options(ref, "autorotation", 2.0, "calm"))
+
+
 def test_aerobatic_metric_counts_height_lost_and_time_upside_down():
     n = 200
     z = np.where(np.arange(n) < 100, -np.arange(n) * 0.03, -3.0 + (np.arange(n) - 100) * 0.03)

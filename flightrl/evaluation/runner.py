@@ -206,7 +206,7 @@ def _setup(agent: Agent, entry: SuiteEntry, aircraft: str, env_overrides: Mappin
     try:
         policy = agent.policy_for(env)
         kind = entry.kind or kind_of(ref)
-        opts = metric_options(ref, kind, lead_in_s, env.wind.spec, entry.options)
+        opts = metric_options(ref, kind, lead_in_s, env.wind.spec, entry.options, aircraft)
     except BaseException:
         env.close()
         raise

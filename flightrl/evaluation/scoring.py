@@ -26,6 +26,7 @@ from flightrl.manoeuvres import (
     Step,
     TicToc,
 )
+from flightrl.sim.aircraft import get_aircraft
 from flightrl.sim.wind import make_wind
 
 
@@ -55,9 +56,11 @@ def _step_axis(ref: Step) -> str:
 
 
 def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
-                   extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                   extra: Mapping[str, Any] | None = None,
+                   aircraft: str | None = None) -> dict[str, Any]:
     """`episode_metrics` opts for a reference (times in s of the episode clock): the step time
-    and axis, the flip window, the first gust's start; then `extra` on top."""
+    and axis, the flip window, the first gust's start, an autorotation's cut and the aircraft's
+    minimum rotor speed; then `extra` on top."""
     o: dict[str, Any] = {}
     if kind == "step" and isinstance(ref, Step):
         o.update(axis=_step_axis(ref), t_step=lead_in_s + float(ref.at))
@@ -76,6 +79,8 @@ def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
         o.update(t_start=lead_in_s + t0, t_end=lead_in_s + t1)
     elif kind == "autorotation" and isinstance(ref, Autorotation):
         o.update(t_cut=lead_in_s + float(ref.hold))
+        if aircraft is not None:
+            o["min_rpm"] = get_aircraft(aircraft).min_rpm
     elif kind == "airshow" and isinstance(ref, Airshow):
         o["success_threshold"] = SHOW_THRESHOLD
         o["pieces"] = []
@@ -85,7 +90,7 @@ def metric_options(ref: Reference, kind: str, lead_in_s: float, wind: str,
             k = rule_kind or kind_of(piece)
             o["pieces"].append({"name": piece.name, "kind": k, "t0": start,
                                 "t1": start + piece.duration,
-                                "opts": metric_options(piece, k, start, "calm", rule)})
+                                "opts": metric_options(piece, k, start, "calm", rule, aircraft)})
     events = make_wind(wind).events
     if events and events[0].t_start < lead_in_s + ref.duration:
         o["event_t"] = float(events[0].t_start)  # the env applies wind on the episode clock

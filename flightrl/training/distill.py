@@ -166,7 +166,7 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict:
             raise ValueError(f"rounds x episodes x steps per episode = {samples:,} samples, more "
                              f"than {MAX_SAMPLES:,} (MAX_SAMPLES): fewer rounds or episodes")
         kind = kind_of(ref)
-        opts = metric_options(ref, kind, cfg.lead_in_s, env.wind.spec)
+        opts = metric_options(ref, kind, cfg.lead_in_s, env.wind.spec, aircraft=aircraft)
         run_dir = Path(cfg.logdir) / cfg.run
         run_dir.mkdir(parents=True, exist_ok=True)
         lock = RunLock(run_dir).acquire()
