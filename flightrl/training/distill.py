@@ -33,7 +33,7 @@ import torch
 
 from flightrl import atomic
 from flightrl.agents import policy_file
-from flightrl.agents.networks import make_actor, mlp_forward
+from flightrl.agents.networks import make_actor
 from flightrl.envs.flight_env import FlightEnv, InitRanges
 from flightrl.envs.rollout import rollout
 from flightrl.evaluation.agent import resolve_agent
@@ -120,18 +120,6 @@ class _Labelling:
         return np.clip(action, -1.0, 1.0)
 
 
-class _Student:
-    """The student network as ``policy(obs) -> action``."""
-
-    def __init__(self, net: torch.nn.Sequential):
-        self.net = net
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
-            return mlp_forward(self.net, x)[0].numpy().astype(np.float64)
-
-
 def _fit(net: torch.nn.Sequential, opt: torch.optim.Optimizer, obs: np.ndarray,
          labels: np.ndarray, epochs: int, batch: int, gen: torch.Generator) -> float:
     """`epochs` passes of minibatch MSE; returns the last pass's mean loss."""
@@ -171,15 +159,15 @@ def distill(cfg: DistillConfig, progress: bool = True) -> dict:
         run_dir.mkdir(parents=True, exist_ok=True)
         lock = RunLock(run_dir).acquire()
         try:
-            return _rounds(cfg, env, teacher, agent, aircraft, kind, opts, run_dir, progress)
+            return _rounds(cfg, env, teacher, aircraft, kind, opts, run_dir, progress)
         finally:
             lock.release()
     finally:
         env.close()
 
 
-def _rounds(cfg: DistillConfig, env: FlightEnv, teacher: Any, agent: Any, aircraft: str,
-            kind: str, opts: dict, run_dir: Path, progress: bool) -> dict:
+def _rounds(cfg: DistillConfig, env: FlightEnv, teacher: Any, aircraft: str, kind: str,
+            opts: dict, run_dir: Path, progress: bool) -> dict:
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -203,7 +191,7 @@ def _rounds(cfg: DistillConfig, env: FlightEnv, teacher: Any, agent: Any, aircra
     start, row = time.perf_counter(), {}
     try:
         for k in range(cfg.rounds):
-            student = None if k == 0 else _Student(net)
+            student = None if k == 0 else policy_file.Policy(net, spec)
             scores = []
             for i in range(cfg.episodes):
                 flyer = _Labelling(teacher, student, cfg.noise, rng)
