@@ -62,6 +62,9 @@ class DDPGConfig:
     hidden: tuple[int, ...] = (256, 256)
     critic_hidden: tuple[int, ...] = ()  # the critics' hidden sizes; () = the same as `hidden`
     activation: str = "relu"  # relu | tanh | elu | silu
+    # The actor commands exactly hover on a still reference: tanh(z(obs) - z(anchor(obs)))
+    # (flightrl.agents.anchor), so a hover settles on the reference, not a few cm off it.
+    trim_anchor: bool = False
     critic_layer_norm: bool = False  # LayerNorm after each hidden critic layer
     n_critics: int = 2  # 1 = DDPG, 2 = clipped double Q, > 2 = ensemble
     ensemble_target: str = "pair"  # n_critics > 2: min over a random "pair" or over "all"
@@ -310,6 +313,7 @@ class DDPG(UpdateSchedule):
         device: str | torch.device = "cpu",
         seed: int = 0,
         actor_obs_dim: int | None = None,
+        anchor: dict | None = None,
     ) -> None:
         self.cfg = cfg = cfg if cfg is not None else DDPGConfig()
         cfg.validate()
@@ -319,11 +323,15 @@ class DDPG(UpdateSchedule):
         self.actor_obs_dim = self.obs_dim if actor_obs_dim is None else int(actor_obs_dim)
         if not 1 <= self.actor_obs_dim <= self.obs_dim:
             raise ValueError(f"actor_obs_dim must be in 1..{self.obs_dim}, got {actor_obs_dim}")
+        if cfg.trim_anchor and anchor is None:
+            raise ValueError("agent.trim_anchor needs the anchor spec of the actor's observation")
+        self.anchor = anchor if cfg.trim_anchor else None
         self.device = torch.device(device)
         self.seed = seed
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.actor = make_actor(self.actor_obs_dim, act_dim, cfg.hidden, cfg.activation).to(self.device)
+            self.actor = make_actor(self.actor_obs_dim, act_dim, cfg.hidden, cfg.activation,
+                                    self.anchor).to(self.device)
             self.critic = Critics(
                 obs_dim, act_dim, cfg.n_critics, cfg.critic_hidden or cfg.hidden, cfg.activation,
                 cfg.critic_layer_norm,
@@ -621,13 +629,14 @@ class DDPG(UpdateSchedule):
     # --- policy export -------------------------------------------------------------------------
     def actor_spec(self) -> dict:
         """What is needed to rebuild the actor: obs_dim (the actor's input), act_dim, hidden,
-        activation."""
-        return {
+        activation, and the trim anchor's spec when it has one."""
+        spec = {
             "obs_dim": self.actor_obs_dim,
             "act_dim": self.act_dim,
             "hidden": list(self.cfg.hidden),
             "activation": self.cfg.activation,
         }
+        return spec if self.anchor is None else spec | {"anchor": self.anchor}
 
     def save_policy(self, path: str | os.PathLike, extra: dict | None = None, target: bool = False,
                     weights: dict[str, torch.Tensor] | None = None) -> None:

@@ -60,7 +60,7 @@ from torch import nn
 
 from flightrl import atomic
 from flightrl.agents.dqn import DQN_POLICY_FORMAT
-from flightrl.agents.networks import ACTIVATIONS
+from flightrl.agents.networks import ACTIVATIONS, AnchoredActor
 from flightrl.agents.policy_file import POLICY_FORMAT, Policy, load_policy
 from flightrl.agents.qtable import QTABLE_FORMAT
 
@@ -85,6 +85,10 @@ class Actor:
     weights: tuple[np.ndarray, ...]
     biases: tuple[np.ndarray, ...]
     activation: str
+    # The trim anchor (flightrl.agents.anchor), (obs_dim,) each, or None: the action is then
+    # tanh(z(obs) - z(obs * anchor_mask + anchor_fill)), z the layers before the output tanh.
+    anchor_mask: np.ndarray | None = None
+    anchor_fill: np.ndarray | None = None
 
     @property
     def obs_dim(self) -> int:
@@ -108,8 +112,28 @@ class Actor:
                 "activation": self.activation, "output": "tanh", "dtype": "float32",
                 "parameters": self.n_params,
                 "input_normalisation": "none: the network takes the raw observation",
-                "formula": "action = tanh(W_L f(... f(W_1 obs + b_1) ...) + b_L), "
-                           f"f = {self.activation}"}
+                "formula": self.formula()}
+
+    def formula(self) -> str:
+        body = f"z(x) = W_L f(... f(W_1 x + b_1) ...) + b_L, f = {self.activation}"
+        if self.anchor_mask is None:
+            return f"action = tanh(z(obs)), {body}"
+        zero = np.flatnonzero(self.anchor_mask == 0).tolist()
+        one = np.flatnonzero(self.anchor_fill == 1).tolist()
+        return (f"action = tanh(z(obs) - z(anchor(obs))), {body}; anchor(obs) is obs with "
+                f"elements {_ranges(zero)} set to 0, then {one} to 1 (the trim anchor)")
+
+
+def _ranges(indices: list[int]) -> str:
+    """[0, 1, 2, 5] -> "0-2, 5"."""
+    out, start = [], None
+    for k, i in enumerate(indices):
+        if start is None:
+            start = i
+        if k == len(indices) - 1 or indices[k + 1] != i + 1:
+            out.append(f"{start}-{i}" if i > start else f"{i}")
+            start = None
+    return ", ".join(out)
 
 
 def actor_of(policy: Policy) -> Actor:
@@ -117,7 +141,7 @@ def actor_of(policy: Policy) -> Actor:
     ``[Linear, activation] * n + [Linear, Tanh]`` of ``make_actor`` with finite weights, or a spec
     holding settings (e.g. an input normalisation) this exporter would not reproduce."""
     spec = dict(policy.spec)
-    unknown = sorted(set(spec) - _SPEC_KEYS - {"obs_layout"})
+    unknown = sorted(set(spec) - _SPEC_KEYS - {"obs_layout", "anchor"})
     if unknown:
         raise ValueError(f"policy spec has settings the exporter does not reproduce: {unknown}")
     activation = spec.get("activation")
@@ -137,7 +161,10 @@ def actor_of(policy: Policy) -> Actor:
     biases = tuple(layer.bias.detach().cpu().numpy().astype(np.float32) for layer in layers[::2])
     if not all(np.all(np.isfinite(a)) for a in weights + biases):
         raise ValueError("actor has non-finite weights")
-    return Actor(weights, biases, activation)
+    if not isinstance(policy.module, AnchoredActor):
+        return Actor(weights, biases, activation)
+    return Actor(weights, biases, activation, policy.module.anchor_mask.cpu().numpy().copy(),
+                 policy.module.anchor_fill.cpu().numpy().copy())
 
 
 # ------------------------------------------------------------------------------ reading
@@ -299,6 +326,9 @@ def c_header(actor: Actor, title: str = "flightrl policy") -> str:
         f" * libm: {', '.join(libm)} (link with -lm). Sums run in float, in index order. By default",
         " * flightrl_policy is static inline; define FLIGHTRL_POLICY_API (e.g. empty) before",
         " * including to give it external linkage.",
+        *([" *", " * Anchored at trim: action = tanh(z(obs) - z(anchor(obs))), z the MLP before its",
+           " * output tanh, anchor(obs) = obs * flightrl_anchor_mask + flightrl_anchor_fill."]
+          if actor.anchor_mask is not None else []),
         " */",
         "#ifndef FLIGHTRL_POLICY_H",
         "#define FLIGHTRL_POLICY_H",
@@ -320,18 +350,22 @@ def c_header(actor: Actor, title: str = "flightrl policy") -> str:
     for i, (w, b) in enumerate(zip(actor.weights, actor.biases, strict=True)):
         lines += [f"/* layer {i}: {w.shape[1]} -> {w.shape[0]} */", _c_array(f"flightrl_w{i}", w),
                   _c_array(f"flightrl_b{i}", b), ""]
-    body = [
-        "FLIGHTRL_POLICY_API void flightrl_policy(const float *obs, float *action)",
-        "{",
-        f"    float h[2][{width}];",
-        "    int i, j;",
-    ]
+    anchored = actor.anchor_mask is not None
+    if anchored:
+        lines += ["/* the trim anchor: anchor(obs) = obs * mask + fill */",
+                  _c_array("flightrl_anchor_mask", actor.anchor_mask),
+                  _c_array("flightrl_anchor_fill", actor.anchor_fill), "",
+                  "/* z(in): the network before its output tanh */",
+                  "static void flightrl_policy_z(const float *in, float *out)"]
+    else:
+        lines.append("FLIGHTRL_POLICY_API void flightrl_policy(const float *obs, float *action)")
+    body = ["{", f"    float h[2][{width}];", "    int i, j;"]
     n_layers = len(actor.weights)
     for k, w in enumerate(actor.weights):
-        src = "obs" if k == 0 else f"h[{(k - 1) % 2}]"
+        src = ("in" if anchored else "obs") if k == 0 else f"h[{(k - 1) % 2}]"
         last = k == n_layers - 1
-        dst = "action" if last else f"h[{k % 2}]"
-        out_expr = "tanhf(s)" if last else _C_ACT[actor.activation]
+        dst = ("out" if anchored else "action") if last else f"h[{k % 2}]"
+        out_expr = ("s" if anchored else "tanhf(s)") if last else _C_ACT[actor.activation]
         body += [
             f"    for (i = 0; i < {w.shape[0]}; ++i) {{",
             f"        float s = flightrl_b{k}[i];",
@@ -341,6 +375,19 @@ def c_header(actor: Actor, title: str = "flightrl policy") -> str:
         ]
     if n_layers == 1:
         body.insert(2, "    (void)h;")
+    if anchored:
+        body += [
+            "}", "",
+            "FLIGHTRL_POLICY_API void flightrl_policy(const float *obs, float *action)",
+            "{",
+            f"    float anchor[{actor.obs_dim}], z[{actor.act_dim}], z_anchor[{actor.act_dim}];",
+            "    int i;",
+            f"    for (i = 0; i < {actor.obs_dim}; ++i) "
+            "anchor[i] = obs[i] * flightrl_anchor_mask[i] + flightrl_anchor_fill[i];",
+            "    flightrl_policy_z(obs, z);",
+            "    flightrl_policy_z(anchor, z_anchor);",
+            f"    for (i = 0; i < {actor.act_dim}; ++i) action[i] = tanhf(z[i] - z_anchor[i]);",
+        ]
     body += ["}", "", "#ifdef __cplusplus", "}", "#endif", "", "#endif /* FLIGHTRL_POLICY_H */", ""]
     return "\n".join(lines + body)
 

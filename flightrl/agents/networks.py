@@ -21,6 +21,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.ops import aten
 
+from flightrl.agents.anchor import anchor_vectors
+
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
     "tanh": nn.Tanh,
@@ -31,18 +33,50 @@ LAYER_NORM_EPS = 1e-5  # F.layer_norm's default
 
 
 def make_actor(
-    obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str
+    obs_dim: int, act_dim: int, hidden: tuple[int, ...], activation: str,
+    anchor: dict | None = None,
 ) -> nn.Sequential:
-    """Deterministic MLP policy obs -> action in [-1, 1] (tanh output)."""
+    """Deterministic MLP policy obs -> action in [-1, 1] (tanh output); with ``anchor`` (a
+    `flightrl.agents.anchor.anchor_spec`), an :class:`AnchoredActor` of the same layers."""
     layers: list[nn.Module] = []
     sizes = (obs_dim, *hidden)
     for a, b in zip(sizes[:-1], sizes[1:], strict=True):
         layers += [nn.Linear(a, b), ACTIVATIONS[activation]()]
-    return nn.Sequential(*layers, nn.Linear(sizes[-1], act_dim), nn.Tanh())
+    layers += [nn.Linear(sizes[-1], act_dim), nn.Tanh()]
+    return nn.Sequential(*layers) if anchor is None else AnchoredActor(anchor, obs_dim, *layers)
+
+
+class AnchoredActor(nn.Sequential):
+    """The actor's layers, anchored at trim: ``tanh(z(x) - z(x * mask + fill))``, z the layers
+    before the output tanh (see `flightrl.agents.anchor`). The same parameters and state dict as
+    the plain actor, so either loads the other's weights; ``anchor`` is the spec it was built from.
+    """
+
+    __jit_ignored_attributes__ = ["anchor"]
+
+    def __init__(self, anchor: dict, obs_dim: int, *layers: nn.Module) -> None:
+        super().__init__(*layers)
+        self.n_body = len(layers) - 1
+        self.anchor = {"zero": [list(r) for r in anchor["zero"]], "one": list(anchor["one"])}
+        mask, fill = anchor_vectors(self.anchor, obs_dim)
+        self.register_buffer("anchor_mask", torch.from_numpy(mask), persistent=False)
+        self.register_buffer("anchor_fill", torch.from_numpy(fill), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n = x.shape[0]
+        h = torch.cat([x, x * self.anchor_mask + self.anchor_fill], dim=0)
+        i = 0
+        for layer in self:  # every layer but the output tanh, on both halves
+            if i < self.n_body:
+                h = layer(h)
+            i += 1
+        return torch.tanh(h[:n] - h[n:])
 
 
 def mlp_forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """``net(x)`` without ``Module.__call__``'s hook machinery (a few us a layer, hot path)."""
+    if isinstance(net, AnchoredActor):
+        return net.forward(x)
     for layer in net:
         x = layer.forward(x)
     return x
@@ -133,6 +167,17 @@ def forward_saving(
 
     ``members`` selects critics as in :meth:`Critics.forward`. No autograd graph is built.
     """
+    if isinstance(layers, AnchoredActor):  # the body on [x; anchor(x)], then the difference
+        n = x.shape[0]
+        both = torch.cat([x, x * layers.anchor_mask + layers.anchor_fill])
+        h, tape = _forward_saving(list(layers)[:-1], both, None)
+        out = torch.tanh(h[:n] - h[n:])
+        return out, [*tape, out]
+    return _forward_saving(list(layers), x, members)
+
+
+def _forward_saving(layers: list[nn.Module], x: torch.Tensor, members: slice | None
+                    ) -> tuple[torch.Tensor, Tape]:
     tape: Tape = []
     for layer in layers:
         if isinstance(layer, nn.Linear):
@@ -180,6 +225,19 @@ def backward(
     """
     if param_grads and members is not None:
         raise ValueError("backward: parameter gradients need members=None")
+    if isinstance(layers, AnchoredActor):  # d/dz of tanh(z - z_anchor): +g for x, -g for anchor(x)
+        g = aten.tanh_backward(grad, tape[-1])
+        grads, g = _backward(list(layers)[:-1], tape[:-1], torch.cat([g, -g]), None, param_grads,
+                             input_grad)
+        if g is not None:
+            n = grad.shape[0]
+            g = g[:n] + g[n:] * layers.anchor_mask
+        return grads, g
+    return _backward(list(layers), tape, grad, members, param_grads, input_grad)
+
+
+def _backward(layers: list[nn.Module], tape: Tape, grad: torch.Tensor, members: slice | None,
+              param_grads: bool, input_grad: bool) -> tuple[list[torch.Tensor], torch.Tensor | None]:
     grads: list[torch.Tensor] = []
     g = grad
     for i in range(len(layers) - 1, -1, -1):

@@ -5,7 +5,8 @@ A policy file is a ``torch.save`` of a plain dict, loaded with ``torch.load(weig
 
 - ``format`` (str): ``POLICY_FORMAT``, "flightrl-policy-v<FORMAT_VERSION>";
 - ``spec``: what rebuilds the actor: ``obs_dim``, ``act_dim`` (int), ``hidden`` (list of int),
-  ``activation`` (str, see `flightrl.agents.networks.ACTIVATIONS`);
+  ``activation`` (str, see `flightrl.agents.networks.ACTIVATIONS`), and for an actor anchored at
+  trim ``anchor`` (`flightrl.agents.anchor.anchor_spec`; absent in older files);
 - ``state_dict``: the actor's weights (tensors);
 - ``extra`` (dict, free form; what flightrl's trainer writes): ``obs_layout`` (the env's
   [[name, start, end], ...] observation blocks), ``aircraft``, ``manoeuvre``, ``step``,
@@ -103,7 +104,8 @@ def load_policy(path: str | os.PathLike, device: str = "cpu") -> Policy:
         stored = sum(v.numel() for v in data["state_dict"].values())
         if n_params != stored or min(int(x) for x in sizes) < 1:
             raise ValueError(f"spec {spec!r} does not match the {stored} stored weights")
-        actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"])
+        actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"],
+                           spec.get("anchor"))
         actor.load_state_dict(data["state_dict"])
         extra = data.get("extra")
         if extra is not None and not isinstance(extra, dict):

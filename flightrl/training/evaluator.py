@@ -65,7 +65,8 @@ class _Rounds:
         out = {}
         for name, state in weights.items():
             actor = make_actor(self.spec["obs_dim"], self.spec["act_dim"],
-                               tuple(self.spec["hidden"]), self.spec["activation"])
+                               tuple(self.spec["hidden"]), self.spec["activation"],
+                               self.spec.get("anchor"))
             actor.load_state_dict(state)
             out[name] = evaluate_actor(actor.requires_grad_(False), *self.args)
         return out

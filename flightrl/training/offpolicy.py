@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from flightrl import atomic
+from flightrl.agents.anchor import anchor_spec
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
 from flightrl.agents.policy_file import env_settings_of
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
@@ -338,7 +339,8 @@ class Trainer:
         # file's env gives it (every block before it): an asymmetric actor-critic.
         self.actor_layout = [x for x in self.obs_layout if x[0] != "privileged"]
         agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed,
-                     actor_obs_dim=self.actor_layout[-1][2])
+                     actor_obs_dim=self.actor_layout[-1][2],
+                     anchor=anchor_spec(self.actor_layout) if cfg.agent.trim_anchor else None)
         ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
         warm = None if self.resume or not t.init_from else self._warm_source(Path(t.init_from))
         capacity = min(t.buffer_size, max(t.steps, t.envs))
