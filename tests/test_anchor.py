@@ -174,3 +174,35 @@ def test_an_anchored_policy_exports_and_matches_torch(runs, tmp_path, fmt):
     finally:
         if hasattr(run, "cleanup"):
             run.cleanup()
+
+
+def test_a_policy_file_warm_starts_the_actor_alone_and_actor_starts_holds_it(runs, tmp_path, capsys):
+    """`init_from` a policy file: the actor (anchored here) starts as the file's, fresh critics
+    learn from the first updates, and before `agent.actor_starts` the actor does not move."""
+    source = runs / "plain" / "policy_last.pt"
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(RUN.format(steps=400, logdir=tmp_path / "logs", anchor="true")
+                   + "actor_starts = 100000\n")
+    assert main(["train", "--config", str(cfg), "--run", "held", "--init-from", str(source),
+                 "--no-progress"]) == 0
+    assert "warm start: the actor of" in capsys.readouterr().err
+    ckpt = torch.load(tmp_path / "logs" / "held" / "checkpoints" / "last.pt", weights_only=True)
+    agent = ckpt["agent"]
+    assert agent["n_updates"] > 0  # the critics learned ...
+    plain = load_policy(source).module.state_dict()
+    for net in ("actor", "actor_target"):  # ... and the actor stayed the file's
+        assert all(torch.equal(agent[net][k], v) for k, v in plain.items()), net
+    theirs = torch.load(runs / "plain" / "checkpoints" / "last.pt", weights_only=True)["agent"]
+    assert not any(torch.equal(agent["critic"][k], v) for k, v in theirs["critic"].items())
+    # The replay buffer cannot come from a policy file; another network shape is refused.
+    cfg.write_text(cfg.read_text().replace(
+        "[env]", f'init_from = "{source}"\ninit_buffer = true\n\n[env]'))
+    assert main(["train", "--config", str(cfg), "--run", "nobuf", "--no-progress"]) == 2
+    assert "is a policy file" in capsys.readouterr().err
+    cfg.write_text(RUN.format(steps=400, logdir=tmp_path / "logs", anchor="true").replace(
+        "[32, 32]", "[16, 16]"))
+    assert main(["train", "--config", str(cfg), "--run", "shape", "--init-from", str(source),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "its actor is" in err[0], err
+    assert not (tmp_path / "logs" / "nobuf").exists() and not (tmp_path / "logs" / "shape").exists()

@@ -95,6 +95,9 @@ class DDPGConfig:
     target_noise_clip: float = 0.5
     gradient_steps: float = 1.0  # updates per env step (UTD ratio); 0.5 = one per 2 steps
     learning_starts: int = 25_000  # uniform random actions and no updates before this step
+    # No actor updates before this env step, only critic ones: a warm-started actor keeps flying
+    # while fresh critics learn its values (0 = the actor learns from learning_starts on).
+    actor_starts: int = 0
     # CAPS action smoothness (Mysore et al. 2021): the actor loss -Q(s, pi(s)) gains
     # caps_temporal * |pi(s) - pi(s')|^2 + caps_spatial * |pi(s) - pi(s + eps)|^2, eps ~ N(0,
     # caps_sigma^2) in observation units, squared norms over the action, in Q's units. 0 = off.
@@ -187,6 +190,7 @@ class DDPGConfig:
                 f"gradient_steps must be > 0 and <= {max_utd} (updates per env step)",
             ),
             (self.learning_starts >= 0, "learning_starts must be >= 0"),
+            (self.actor_starts >= 0, "actor_starts must be >= 0"),
             (
                 min(self.caps_temporal, self.caps_spatial) >= 0 and self.caps_sigma > 0,
                 "caps_temporal and caps_spatial must be >= 0 and caps_sigma > 0",
@@ -497,7 +501,8 @@ class DDPG(UpdateSchedule):
         self.n_updates += 1
 
         if self.n_updates % cfg.policy_delay == 0:
-            self._actor_loss = self._actor_step(batch.obs, batch.next_obs)
+            if self.env_step >= cfg.actor_starts:
+                self._actor_loss = self._actor_step(batch.obs, batch.next_obs)
             for (target, source), tau in zip(self._polyak_pairs, self._polyak_rates, strict=True):
                 polyak_(target, source, tau)
 
@@ -603,6 +608,14 @@ class DDPG(UpdateSchedule):
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
         self._set_learning_rates()
+        self.uniform_until = 0
+
+    def warm_start_actor(self, weights: dict[str, torch.Tensor]) -> None:
+        """Start from a policy file's actor (weights into the actor and its target); critics and
+        optimisers stay fresh, and exploration uses the actor from the first step. With
+        ``actor_starts`` the critics learn its values before the actor moves."""
+        self.actor.load_state_dict(weights)
+        self.actor_target.load_state_dict(weights)
         self.uniform_until = 0
 
     def _set_learning_rates(self) -> None:

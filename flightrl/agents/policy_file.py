@@ -116,6 +116,16 @@ def load_policy(path: str | os.PathLike, device: str = "cpu") -> Policy:
     return Policy(actor.to(device), spec, extra, device)
 
 
+def is_policy_file(path: str | os.PathLike) -> bool:
+    """True for a file that holds a flightrl policy (its ``format``), whatever its version."""
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # not a torch file, or not one that loads safely
+        return False
+    fmt = data.get("format") if isinstance(data, dict) else None
+    return isinstance(fmt, str) and fmt.startswith("flightrl-policy-v")
+
+
 def is_policy(obj: Any) -> bool:
     """True for a loaded policy (a `Policy`, or anything callable with a `spec` like one's)."""
     spec = getattr(obj, "spec", None)

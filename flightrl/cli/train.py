@@ -62,8 +62,8 @@ def register_cli(sub) -> None:
     p.add_argument("--prefill", metavar="DIR", help="flight logs (directory or glob) to load "
                    "into the replay buffer first (train.prefill)")
     p.add_argument("--init-from", metavar="RUN_DIR", help="warm start: begin from the networks of "
-                   "another run's last checkpoint (or a checkpoint file), with this run's config "
-                   "(train.init_from)")
+                   "another run's last checkpoint (or a checkpoint file; a policy file gives "
+                   "the actor alone), with this run's config (train.init_from)")
     add_rerun_args(p)
     p.set_defaults(func=_cmd_train)
 

@@ -40,7 +40,7 @@ import torch
 from flightrl import atomic
 from flightrl.agents.anchor import anchor_spec
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
-from flightrl.agents.policy_file import env_settings_of
+from flightrl.agents.policy_file import check_interface, env_settings_of, is_policy_file, load_policy
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 from flightrl.training.checkpoint import (
     bad,
@@ -106,7 +106,8 @@ class TrainSettings:
     prefill: str = ""  # flight logs (dir or glob) loaded into the buffer first
     # Warm start: a run directory (its checkpoints/last.pt) or a checkpoint file whose networks
     # and optimiser moments this run starts from, exploring with that actor from step 0; the
-    # counters and every schedule start fresh, the buffer too unless init_buffer.
+    # counters and every schedule start fresh, the buffer too unless init_buffer. A policy file
+    # gives the actor alone (fresh critics: see agent.actor_starts).
     init_from: str = ""
     init_buffer: bool = False  # with init_from: its replay buffer too (and its capacity)
     # The bar: an evaluation with no crash and mean position RMSE <= bar_rmse (m). With
@@ -344,6 +345,9 @@ class Trainer:
         ckpt = load_checkpoint(self.ckpt_dir / "last.pt") if self.resume else None
         warm = None if self.resume or not t.init_from else self._warm_source(Path(t.init_from))
         capacity = min(t.buffer_size, max(t.steps, t.envs))
+        if warm and warm[1] is None and t.init_buffer:
+            raise ValueError(f"train.init_buffer = true needs a run directory or checkpoint to take "
+                             f"the replay buffer from; {warm[0]} is a policy file")
         if ckpt or (warm and t.init_buffer):
             capacity = (ckpt or warm[1])["buffer_capacity"]
         if capacity < t.envs:
@@ -377,7 +381,8 @@ class Trainer:
                                   **self.rerun_options)
         print(buffer.describe(), file=sys.stderr)
         print(f"run {self.run_dir}: {t.algo}, {t.envs} envs, obs {obs_dim}, act {act_dim}, "
-              f"{'resuming at step ' + str(step) if step else 'from scratch'}", file=sys.stderr)
+              f"{'resuming at step ' + str(step) if step else 'warm-started' if warm else 'from scratch'}",
+              file=sys.stderr)
         self._metrics = None
         self._returns: list[float] = []
         return step
@@ -584,13 +589,25 @@ class Trainer:
             raise bad(path, str(e).splitlines()[0] if str(e) else type(e).__name__) from None
 
     @staticmethod
-    def _warm_source(source: Path) -> tuple[Path, dict]:
-        """`train.init_from` (a run directory or a checkpoint file): its path and checkpoint."""
+    def _warm_source(source: Path) -> tuple[Path, dict | None]:
+        """`train.init_from` (a run directory, a checkpoint file or a policy file): its path
+        and checkpoint (None for a policy file)."""
         path = source / "checkpoints" / "last.pt" if source.is_dir() else source
-        return path, load_checkpoint(path)
+        return (path, None) if is_policy_file(path) else (path, load_checkpoint(path))
 
-    def _warm_start(self, path: Path, ckpt: dict, agent: DDPG, buffer=None) -> None:
-        """Start `agent` (and `buffer`, with `train.init_buffer`) from another run's checkpoint."""
+    def _warm_start(self, path: Path, ckpt: dict | None, agent: DDPG, buffer=None) -> None:
+        """Start `agent` (and `buffer`, with `train.init_buffer`) from another run's checkpoint,
+        or its actor alone from a policy file."""
+        if ckpt is None:
+            policy = load_policy(path)
+            check_interface(policy, self.actor_layout, agent.act_dim, self.cfg.env.aircraft, str(path))
+            mine = {k: v for k, v in agent.actor_spec().items() if k != "anchor"}
+            theirs = {k: policy.spec[k] for k in mine}
+            if theirs != mine:
+                raise ValueError(f"{path}: its actor is {theirs}, this run's {mine}")
+            agent.warm_start_actor(policy.module.state_dict())
+            print(f"warm start: the actor of {path}; critics and optimisers fresh", file=sys.stderr)
+            return
         self._load_agent(ckpt, agent, path, agent.warm_start)
         loaded = "networks and optimisers"
         if buffer is not None:
