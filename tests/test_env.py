@@ -213,7 +213,8 @@ def test_observation_blocks_match_their_definitions():
     """Every block, recomputed from the state and the reference in the plainest way."""
     from flightrl import frames
 
-    env = FlightEnv(manoeuvre="circle:radius=2,speed=2", lead_in_s=0.5)
+    env = FlightEnv(manoeuvre="circle:radius=2,speed=2", lead_in_s=0.5, fine_scale=0.05,
+                    att_fine_scale=0.03)
     env.reset(seed=3)
     rng = np.random.default_rng(0)
     for _ in range(40):
@@ -231,6 +232,10 @@ def test_observation_blocks_match_their_definitions():
     np.testing.assert_allclose(blocks["att_error_6d"], np.concatenate([err[:, 0], err[:, 1]]), atol=1e-6)
     np.testing.assert_allclose(blocks["rate_error"], st.rates - ref.rates[0], atol=1e-5)
     np.testing.assert_allclose(blocks["prev_action"], env.prev_action, atol=1e-7)
+    np.testing.assert_allclose(blocks["pos_fine"], np.tanh(blocks["pos_error"] / 0.05), atol=1e-6)
+    sine = 0.5 * np.array([err[2, 1] - err[1, 2], err[0, 2] - err[2, 0], err[1, 0] - err[0, 1]])
+    np.testing.assert_allclose(blocks["att_fine"], np.tanh(sine / 0.03), atol=1e-5)
+    assert np.all(np.abs(blocks["att_fine"]) > 1e-3)  # the random actions tilted it on every axis
 
 
 def test_attitude_lookahead_shows_the_reference_attitude_ahead():

@@ -66,6 +66,9 @@ OBS_BLOCKS: dict[str, tuple[str, str, str]] = {
     "pos_fine": ("1", "body FLU",
                  "tanh(pos_error / fine_scale), fine_scale in m: the position error magnified "
                  "near zero"),
+    "att_fine": ("1", "body FLU",
+                 "tanh(s / att_fine_scale), s the sine vector of R_ref^T R (axis x sin(angle)), "
+                 "att_fine_scale in rad: the attitude error magnified near zero"),
     "residual_base": ("action, [-1, 1]", "controls",
                       "the classical controller's action for this step (residual policies: the "
                       "network's action x residual_scale is added to it)"),

@@ -18,6 +18,9 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
                          clipped to +-pos_integral: what lets a policy remove a steady offset
     pos_fine       3     (only with `fine_scale` > 0) tanh(pos_error / fine_scale): the position
                          error magnified near zero, saturating past a few fine_scale
+    att_fine       3     (only with `att_fine_scale` > 0) tanh(s / att_fine_scale), s the sine
+                         vector of R_ref^T R (its axis times sin(angle), body FLU): roll, pitch
+                         and yaw errors of a degree as inputs of order one
     residual_base  A     (only with `residual`) the classical controller's action for this step,
                          to which the agent's action x `residual_scale` is added
     privileged     P     (only with `privileged`; for an asymmetric critic, never an actor) what
@@ -169,6 +172,9 @@ class EnvConfig:
     pos_integral: float = 0.0
     # Observe tanh(pos_error / fine_scale) too (m; 0 = off): centimetre errors as large inputs.
     fine_scale: float = 0.0
+    # Observe tanh(attitude error / att_fine_scale) too (rad; 0 = off): a degree of yaw error
+    # as a large input, where the 6-D attitude error moves by 0.02.
+    att_fine_scale: float = 0.0
     # A residual policy: "pid" adds the agent's action, times `residual_scale`, to the classical
     # controller's (`flightrl.control`), which the `residual_base` block shows; "" = off.
     residual: str = ""
@@ -191,7 +197,7 @@ class EnvConfig:
 
     def validate(self) -> None:
         for key in ("agent_hz", "sim_hz", "lookahead_s", "origin_agl", "action_scale", "pos_integral",
-                    "fine_scale"):
+                    "fine_scale", "att_fine_scale"):
             v = getattr(self, key)
             if v is not None and not math.isfinite(v):
                 raise ValueError(f"{key} must be finite, got {v}")
@@ -222,6 +228,8 @@ class EnvConfig:
             raise ValueError(f"random_start must be in [0, 1), got {self.random_start}")
         if not 0.0 <= self.fine_scale <= 10.0:
             raise ValueError(f"fine_scale must be in [0, 10] m (0 = off), got {self.fine_scale}")
+        if not 0.0 <= self.att_fine_scale <= 1.0:
+            raise ValueError(f"att_fine_scale must be in [0, 1] rad (0 = off), got {self.att_fine_scale}")
         if not 0.0 <= self.pos_integral <= 100.0:
             raise ValueError(f"pos_integral must be in [0, 100] m s (0 = off), got {self.pos_integral}")
         if self.residual not in ("", "pid"):
@@ -380,6 +388,8 @@ class FlightEnv(gym.Env):
             sizes.append(("pos_integral", 3))
         if self.config.fine_scale > 0:
             sizes.append(("pos_fine", 3))
+        if self.config.att_fine_scale > 0:
+            sizes.append(("att_fine", 3))
         if self.config.residual:
             sizes.append(("residual_base", self.n_act))
         if self.config.privileged:
@@ -685,6 +695,13 @@ class FlightEnv(gym.Env):
         if self.config.fine_scale > 0:
             k = 1.0 / self.config.fine_scale
             o += (math.tanh(e0 * k), math.tanh(e1 * k), math.tanh(e2 * k))
+        if self.config.att_fine_scale > 0:  # the skew part of M = R_ref^T R: sin(angle) x axis
+            a, b, c = s[n], s[n + 1], s[n + 2]
+            m02 = a * r02 + b * r12 + c * r22
+            a, b, c = s[n + 3], s[n + 4], s[n + 5]
+            m12 = a * r02 + b * r12 + c * r22
+            k = 0.5 / self.config.att_fine_scale
+            o += (math.tanh((m21 - m12) * k), math.tanh((m02 - m20) * k), math.tanh((m10 - m01) * k))
         if self._residual is not None:
             o += self._base
         obs = np.array(o, np.float32)
