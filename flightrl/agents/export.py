@@ -61,7 +61,7 @@ from torch import nn
 from flightrl import atomic
 from flightrl.agents.dqn import DQN_POLICY_FORMAT
 from flightrl.agents.networks import ACTIVATIONS, AnchoredActor
-from flightrl.agents.policy_file import POLICY_FORMAT, Policy, load_policy
+from flightrl.agents.policy_file import POLICY_FORMAT, Policy, load_policy, torch_file_format
 from flightrl.agents.qtable import QTABLE_FORMAT
 
 FORMATS = ("onnx", "torchscript", "c")
@@ -170,14 +170,10 @@ def actor_of(policy: Policy) -> Actor:
 # ------------------------------------------------------------------------------ reading
 def _file_format(path: Path) -> str | None:
     """The ``format`` string stored in a torch policy file or a .npz Q-table, else None."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # not a torch file (or a corrupt one): maybe a Q-table (.npz)
-        payload = None
-    if isinstance(payload, dict):
-        fmt = payload.get("format")
-        return fmt if isinstance(fmt, str) else None
-    try:
+    fmt = torch_file_format(path)
+    if fmt is not None:
+        return fmt
+    try:  # not a torch file (or a corrupt one): maybe a Q-table (.npz)
         with np.load(path, allow_pickle=False) as f:
             return str(f["format"]) if "format" in f.files else None
     except Exception:

@@ -15,6 +15,7 @@ critics map (B, in) or (N, B, in) -> (N, B, out) with :class:`EnsembleLinear`, w
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -62,9 +63,13 @@ class AnchoredActor(nn.Sequential):
         self.register_buffer("anchor_mask", torch.from_numpy(mask), persistent=False)
         self.register_buffer("anchor_fill", torch.from_numpy(fill), persistent=False)
 
+    def stacked(self, x: torch.Tensor) -> torch.Tensor:
+        """[x; anchor(x)]: (2B, D) from (B, D), the body's input."""
+        return torch.cat([x, x * self.anchor_mask + self.anchor_fill], dim=0)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = x.shape[0]
-        h = torch.cat([x, x * self.anchor_mask + self.anchor_fill], dim=0)
+        h = self.stacked(x)
         i = 0
         for layer in self:  # every layer but the output tanh, on both halves
             if i < self.n_body:
@@ -169,14 +174,13 @@ def forward_saving(
     """
     if isinstance(layers, AnchoredActor):  # the body on [x; anchor(x)], then the difference
         n = x.shape[0]
-        both = torch.cat([x, x * layers.anchor_mask + layers.anchor_fill])
-        h, tape = _forward_saving(list(layers)[:-1], both, None)
+        h, tape = _forward_saving(list(layers)[:-1], layers.stacked(x), None)
         out = torch.tanh(h[:n] - h[n:])
         return out, [*tape, out]
-    return _forward_saving(list(layers), x, members)
+    return _forward_saving(layers, x, members)
 
 
-def _forward_saving(layers: list[nn.Module], x: torch.Tensor, members: slice | None
+def _forward_saving(layers: Sequence[nn.Module], x: torch.Tensor, members: slice | None
                     ) -> tuple[torch.Tensor, Tape]:
     tape: Tape = []
     for layer in layers:
@@ -233,10 +237,10 @@ def backward(
             n = grad.shape[0]
             g = g[:n] + g[n:] * layers.anchor_mask
         return grads, g
-    return _backward(list(layers), tape, grad, members, param_grads, input_grad)
+    return _backward(layers, tape, grad, members, param_grads, input_grad)
 
 
-def _backward(layers: list[nn.Module], tape: Tape, grad: torch.Tensor, members: slice | None,
+def _backward(layers: Sequence[nn.Module], tape: Tape, grad: torch.Tensor, members: slice | None,
               param_grads: bool, input_grad: bool) -> tuple[list[torch.Tensor], torch.Tensor | None]:
     grads: list[torch.Tensor] = []
     g = grad

@@ -117,14 +117,19 @@ def load_policy(path: str | os.PathLike, device: str = "cpu") -> Policy:
     return Policy(actor.to(device), spec, extra, device)
 
 
-def is_policy_file(path: str | os.PathLike) -> bool:
-    """True for a file that holds a flightrl policy (its ``format``), whatever its version."""
+def torch_file_format(path: str | os.PathLike) -> str | None:
+    """The ``format`` string of a torch file holding a dict (a policy file's), else None."""
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception:  # not a torch file, or not one that loads safely
-        return False
+        return None
     fmt = data.get("format") if isinstance(data, dict) else None
-    return isinstance(fmt, str) and fmt.startswith("flightrl-policy-v")
+    return fmt if isinstance(fmt, str) else None
+
+
+def is_policy_file(path: str | os.PathLike) -> bool:
+    """True for a file that holds a flightrl policy (its ``format``), whatever its version."""
+    return (torch_file_format(path) or "").startswith("flightrl-policy-v")
 
 
 def is_policy(obj: Any) -> bool:
