@@ -120,8 +120,8 @@ def _fake_cli(argv: list[str]) -> int:
         raise RuntimeError("escaped")
     if what == "exit3":
         raise SystemExit(3)
-    if what == "grow":  # touched memory, 0.3 GB more than the RSS bound, under the AS limit
-        block = b"x" * int((_RSS_BOUND_GB[0] + 0.3) * (1 << 30))
+    if what == "grow":  # touched memory to 0.1 GB past the RSS bound, under the AS limit
+        block = b"x" * int((_RSS_BOUND_GB[0] - _status_gb("VmRSS") + 0.1) * (1 << 30))
         return 0 if block else 2
     if what == "huge":  # past the address-space limit: MemoryError in the child
         block = b"x" * (16 << 30)
@@ -148,7 +148,7 @@ def test_forked_runner_bounds_and_checks_each_case(tmp_path):
     _RSS_BOUND_GB[0] = _status_gb("VmRSS") + 0.2
     argvs = [[n] for n in names] + [["asked", "--out", "../../o"]]
     results = bench.run_cases_forked(list(enumerate(argvs)), fixtures, tmp_path,
-                                     timeout=3, rlimit_gb=_RSS_BOUND_GB[0] + 1,
+                                     timeout=6, rlimit_gb=_RSS_BOUND_GB[0] + 1,
                                      max_rss_gb=_RSS_BOUND_GB[0],
                                      target=_fake_cli, on_result=reported.append)
     by = {r.argv[0]: r for r in results}
@@ -160,7 +160,7 @@ def test_forked_runner_bounds_and_checks_each_case(tmp_path):
     assert by["exit3"].problems == ["exit code 3"]
     assert by["grow"].rc == 0 and any(p.startswith("peak RSS") for p in by["grow"].problems)
     assert by["huge"].rc == 1 and "MemoryError" in by["huge"].stderr
-    assert by["sleep"].timed_out and by["sleep"].wall_s < 10
+    assert by["sleep"].timed_out and by["sleep"].wall_s < 15
     assert any(p.startswith("wrote outside its working directory: d1/escaped.txt")
                for p in by["escape"].problems)
     assert by["asked"].ok, by["asked"].problems

@@ -452,10 +452,13 @@ class RunLoop:
 
     def evaluate(self, task: Task, step: int) -> EvalResult | None:
         """`task.evaluate(step)`, then every hook's `on_eval` (None: the round is in flight,
-        `collect_evals` reports it)."""
+        `collect_evals` reports it). A background round that this one waited for is reported
+        here, so that a hook can stop the run before another step."""
         result = task.evaluate(step)
         if result is not None:
             self._evaluated(step, result)
+        else:
+            self.collect_evals(task)
         return result
 
     def collect_evals(self, task: Task, wait: bool = False) -> None:
