@@ -415,6 +415,10 @@ def test_cli_q_table_trains_saves_resumes_and_evaluates(tmp_path, capsys):
     assert table2.n.sum() == 500 and extra2["step"] == 500
     assert np.all(table2.n >= table.n)
     capsys.readouterr()
+    saved = (run / "checkpoints" / "last.npz").read_bytes()
+    assert main(["train", "--config", str(cfg), "--steps", "300", "--run", "q", "--no-progress"]) == 2
+    assert f"run directory {run} already has a checkpoint" in capsys.readouterr().err
+    assert (run / "checkpoints" / "last.npz").read_bytes() == saved
     out = tmp_path / "ev"
     assert main(["eval", "--policy", str(run / "policy.npz"), "--episodes", "2", "--out", str(out)]) == 0
     text = capsys.readouterr().out

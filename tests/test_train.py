@@ -395,6 +395,19 @@ def _nan_first(d: dict) -> None:
     d[k].view(-1)[0] = float("nan")
 
 
+def test_a_new_run_is_refused_where_a_run_has_a_checkpoint_and_a_resume_needs_its_config(
+        finished_run, tmp_path, capsys):
+    run = _copy_run(finished_run, tmp_path / "logs" / "f", steps=1000)
+    before = {p.name: p.read_bytes() for p in (run / "checkpoints").iterdir()}
+    assert main(["train", "--config", str(_config(tmp_path)), "--run", "f", "--no-progress"]) == 2
+    assert f"run directory {run} already has a checkpoint: use --resume {run}" in _one_error_line(capsys)
+    assert {p.name: p.read_bytes() for p in (run / "checkpoints").iterdir()} == before
+    (run / "config.toml").unlink()
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    assert "no config.toml in that run directory" in _one_error_line(capsys)
+    assert {p.name: p.read_bytes() for p in (run / "checkpoints").iterdir()} == before
+
+
 CKPT_EDITS = {  # name -> (edit of the checkpoint dict, words of the refusal)
     "actor-shape": (lambda c: c["agent"]["actor"].__setitem__(
         _first(c["agent"]["actor"]), torch.zeros(5, 7)), "has shape (5, 7), the run's config gives"),

@@ -28,7 +28,6 @@ cadence) is `flightrl.training.loop.RunLoop`; `DiscreteTrainer` is its task.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import sys
 from dataclasses import dataclass
@@ -63,6 +62,7 @@ from flightrl.training.loop import (
     Hooks,
     RunLoop,
     check_settings,
+    resolve_run,
 )
 
 ALGOS = ("q-table", "model-vi", "dqn")
@@ -384,21 +384,7 @@ def _postfix(row: dict, ev: dict) -> dict:
 def train(config: str | None = None, run: str | None = None, resume: str | None = None,
           overrides: dict | None = None, progress: bool = True, after_signal: str = "restore") -> dict:
     """Train (or resume) a discrete-control run; the `flightrl train` entry for ALGOS."""
-    overrides = json.loads(json.dumps(overrides or {}))  # a deep copy
-    if resume:
-        run_dir = Path(resume)
-        cfg_path = run_dir / "config.toml"
-        if not cfg_path.is_file():
-            raise FileNotFoundError(f"--resume {resume}: no config.toml in that run directory")
-        cfg = resolve_config(str(cfg_path), overrides)
-    else:
-        if run is not None:
-            overrides.setdefault("train", {})["run"] = run
-        cfg = resolve_config(config, overrides)
-        run_dir = Path(cfg.train.logdir) / cfg.train.run
-        if any((run_dir / "checkpoints").glob("last.*")):
-            raise ValueError(f"run directory {run_dir} already has a checkpoint: "
-                             f"use --resume {run_dir} or another --run name")
+    cfg, run_dir = resolve_run(resolve_config, config, run, resume, overrides)
     summary = DiscreteTrainer(cfg, run_dir, resume=bool(resume), progress=progress,
                               after_signal=after_signal).run()
     ev = summary["last_eval"]

@@ -113,6 +113,31 @@ class MetricsLog:
 
 
 # ------------------------------------------------------------------------------ run directory
+CHECKPOINT_NAMES = ("last.pt", "last.npz")  # a run's latest checkpoint, in checkpoints/
+
+
+def resolve_run(resolve: Callable[[str | None, dict], object], config: str | None,
+                run: str | None, resume: str | None, overrides: dict | None) -> tuple:
+    """(config, run directory) of a `flightrl train` call. A resumed run reads its own
+    config.toml; a new one reads `config` (or the default) and must not find a checkpoint in
+    its directory. `run` names the new run; `resolve(path, overrides)` reads a config."""
+    overrides = json.loads(json.dumps(overrides or {}))  # a deep copy
+    if resume:
+        run_dir = Path(resume)
+        cfg_path = run_dir / "config.toml"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"--resume {resume}: no config.toml in that run directory")
+        return resolve(str(cfg_path), overrides), run_dir
+    if run is not None:
+        overrides.setdefault("train", {})["run"] = run
+    cfg = resolve(config, overrides)
+    run_dir = Path(cfg.train.logdir) / cfg.train.run
+    if any((run_dir / "checkpoints" / name).exists() for name in CHECKPOINT_NAMES):
+        raise ValueError(f"run directory {run_dir} already has a checkpoint: "
+                         f"use --resume {run_dir} or another --run name")
+    return cfg, run_dir
+
+
 def pid_alive(pid: int) -> bool:
     """Whether a process with this pid exists on this machine."""
     try:

@@ -40,7 +40,12 @@ import torch
 from flightrl import atomic
 from flightrl.agents.anchor import anchor_spec
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
-from flightrl.agents.policy_file import check_interface, env_settings_of, is_policy_file, load_policy
+from flightrl.agents.policy_file import (
+    check_interface,
+    env_settings_of,
+    is_policy_file,
+    load_policy,
+)
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 from flightrl.training.checkpoint import (
     bad,
@@ -64,6 +69,7 @@ from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.traini
     StopAtBar,
     check_run_name,
     check_settings,
+    resolve_run,
 )
 from flightrl.training.resources import check_replay_memory
 
@@ -654,20 +660,7 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
         from flightrl.training.discrete import train as train_discrete
 
         return train_discrete(config, run, resume, overrides, progress, after_signal=after_signal)
-    if resume:
-        run_dir = Path(resume)
-        cfg_path = run_dir / "config.toml"
-        if not cfg_path.is_file():
-            raise FileNotFoundError(f"--resume {resume}: no config.toml in that run directory")
-        cfg = resolve_config(str(cfg_path), overrides)
-    else:
-        cfg = resolve_config(config, overrides)
-        if run is not None:
-            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, run=run))
-        run_dir = Path(cfg.train.logdir) / cfg.train.run
-        if (run_dir / "checkpoints" / "last.pt").exists():
-            raise ValueError(f"run directory {run_dir} already has a checkpoint: "
-                             f"use --resume {run_dir} or another --run name")
+    cfg, run_dir = resolve_run(resolve_config, config, run, resume, overrides)
     trainer = Trainer(cfg, run_dir, resume=bool(resume), rerun=rerun, rerun_url=rerun_url,
                       progress=progress, after_signal=after_signal, rerun_options=rerun_options)
     summary = trainer.run()
