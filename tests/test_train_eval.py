@@ -109,6 +109,14 @@ def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
         (500, "online"), (500, "target"), (1000, "online"), (1000, "target")]
 
 
+@pytest.mark.parametrize("background", [False, True])
+def test_without_eval_target_a_round_flies_the_online_actor_alone(tmp_path, background):
+    run = _train(tmp_path, "online", steps=1000, eval_every=500,
+                 extra="eval_target = false" + ("" if background else "\neval_async = false"))
+    assert [(r["step"], r["actor"]) for r in _evals(run)] == [(500, "online"), (1000, "online")]
+    assert torch.load(run / "policy.pt", weights_only=False)["extra"]["actor"] == "online"
+
+
 def test_evaluation_by_time_adds_rounds_between_the_step_cadence(tmp_path):
     rows = _evals(_train(tmp_path, "timed", steps=2000, eval_every=100_000,
                          extra="eval_every_s = 0.2\neval_async = false"))

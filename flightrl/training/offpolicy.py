@@ -94,6 +94,7 @@ class TrainSettings:
     eval_every_s: float = 0.0  # also evaluate once this many s passed since the last one; 0 = off
     eval_async: bool = True  # fly evaluation rounds in a process of their own while training goes on
     eval_episodes: int = 5
+    eval_target: bool = True  # evaluate the Polyak-averaged target actor too, not only the online one
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
     eval_wind: str = ""  # "" = the training wind; e.g. "calm" to select policies on calm precision
     keep_policies: bool = False  # also keep every round's actors, rounds/policy-<step>-<actor>.pt
@@ -413,12 +414,14 @@ class Trainer:
         return row
 
     def evaluate(self, step: int) -> EvalResult | None:
-        """Evaluate the online actor and its Polyak-averaged target; keep the better as
-        `policy.pt` when it beats the best so far. The round's metrics are the online actor's.
+        """Evaluate the online actor and (with `eval_target`) its Polyak-averaged target; keep
+        the better as `policy.pt` when it beats the best so far. The round's metrics are the online actor's.
         While collecting, with `eval_async`, the round flies in the evaluation process and
         this returns None: `poll_evals` hands it over when it is done (a round still in
         flight is waited for first)."""
-        actors = {"online": self.agent.actor, "target": self.agent.actor_target}
+        actors = {"online": self.agent.actor}
+        if self.cfg.train.eval_target:
+            actors["target"] = self.agent.actor_target
         if self.evaluator is not None and self._collecting:
             self._take(self.evaluator.wait())
             if self.sink is not None:  # the recording flies the actors as they are now
@@ -466,7 +469,7 @@ class Trainer:
             self.best = eval_score(evals[which])
             save(self.run_dir / "policy.pt", self._policy_extra(step, evals[which], actor=which),
                  weights=weights[which])
-        return EvalResult(evals["online"], [evals["online"], evals["target"]], self.best)
+        return EvalResult(evals["online"], list(evals.values()), self.best)
 
     def checkpoint(self, step: int) -> None:
         if self._collecting:
