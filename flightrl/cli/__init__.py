@@ -1,5 +1,5 @@
 """The `flightrl` command line: fly | manoeuvres | aircraft | train | distill | eval | replay |
-sweep | plot | export.
+sweep | plot | export | average.
 
 Each subcommand lives in a module with `register_cli(subparsers)` (`COMMAND_MODULES`, in the
 order `flightrl --help` lists them); this module builds the parser and runs the command. Bad
@@ -38,6 +38,7 @@ COMMAND_MODULES: tuple[str | tuple[str, ...], ...] = (
     "flightrl.cli.sweep",
     "flightrl.cli.plot",
     "flightrl.cli.export",
+    "flightrl.cli.average",
 )
 
 
