@@ -415,10 +415,10 @@ class Trainer:
 
     def evaluate(self, step: int) -> EvalResult | None:
         """Evaluate the online actor and (with `eval_target`) its Polyak-averaged target; keep
-        the better as `policy.pt` when it beats the best so far. The round's metrics are the online actor's.
-        While collecting, with `eval_async`, the round flies in the evaluation process and
-        this returns None: `poll_evals` hands it over when it is done (a round still in
-        flight is waited for first)."""
+        the better as `policy.pt` when it beats the best so far. The round's metrics are the
+        online actor's. While collecting, with `eval_async`, the round flies in the evaluation
+        process and this returns None: `poll_evals` hands it over when it is done (a round
+        still in flight is waited for first)."""
         actors = {"online": self.agent.actor}
         if self.cfg.train.eval_target:
             actors["target"] = self.agent.actor_target
