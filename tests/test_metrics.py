@@ -315,3 +315,15 @@ def test_bad_track_shapes():
         Track(t=t, pos=np.zeros((5, 3)), ref_pos=np.zeros((5, 3)), action_low=1.0, action_high=0.0)
     with pytest.raises(ValueError, match=r"first sample"):
         episode_metrics(Track(t=t, pos=np.full((5, 3), np.nan), ref_pos=np.zeros((5, 3))))
+
+
+def test_t975_matches_scipy_and_refuses_no_dof():
+    from scipy.stats import t as student_t
+
+    from flightrl.evaluation.metrics import t975
+
+    for dof in (*range(1, 40), 50, 99, 100, 1000, 100_000):
+        exact = float(student_t.ppf(0.975, dof))
+        assert abs(t975(dof) - exact) <= 1e-6 * exact, dof
+    with pytest.raises(ValueError, match="dof >= 1"):
+        t975(0)

@@ -1,4 +1,4 @@
-"""Tracking metrics for evaluation episodes (pure numpy; scipy only for the t quantile).
+"""Tracking metrics for evaluation episodes (pure numpy).
 
 `track(log, lead_in_s)` is the `Track` of a flight log (`flightrl.flightlog.FlightLog`).
 `episode_metrics(track, kind, **opts)` turns one episode (a `Track`) into a flat dict; `aggregate`
@@ -560,10 +560,27 @@ def _airshow(tr: Track, o: dict, show: dict) -> dict[str, float]:
     return out
 
 
-def _t_quantile(p: float, dof: int) -> float:
-    from scipy.stats import t as student_t
+# Student's t 0.975 quantile for 1..30 degrees of freedom (scipy.stats.t.ppf, 6 decimals).
+_T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004,
+         2.262157, 2.228139, 2.200985, 2.178813, 2.160369, 2.144787, 2.13145, 2.119905,
+         2.109816, 2.100922, 2.093024, 2.085963, 2.079614, 2.073873, 2.068658, 2.063899,
+         2.059539, 2.055529, 2.051831, 2.048407, 2.04523, 2.042272)
+_Z975 = 1.959963984540054  # the normal 0.975 quantile
 
-    return float(student_t.ppf(p, dof))
+
+def t975(dof: int) -> float:
+    """Student's t 0.975 quantile (the 95 % two-sided CI factor) for ``dof`` >= 1: a table to
+    30, the Cornish-Fisher expansion in 1/dof above (relative error under 1e-7). Pure Python:
+    scipy.stats takes 1-2 s to import and ~0.2 ms a call, in every evaluation round."""
+    if dof < 1:
+        raise ValueError(f"t975 needs dof >= 1, got {dof}")
+    if dof <= len(_T975):
+        return _T975[dof - 1]
+    z = _Z975
+    terms = ((z**3 + z) / 4, (5 * z**5 + 16 * z**3 + 3 * z) / 96,
+             (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384,
+             (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160)
+    return z + sum(g / dof ** (k + 1) for k, g in enumerate(terms))
 
 
 def aggregate(episodes: Sequence[Mapping[str, float | str]]) -> dict:
@@ -588,7 +605,7 @@ def aggregate(episodes: Sequence[Mapping[str, float | str]]) -> dict:
         if v.size == 0:
             metrics[k] = {"mean": float("nan"), "ci95": float("nan"), "worst": float("nan"), "n": 0}
             continue
-        ci = (_t_quantile(0.975, v.size - 1) * float(v.std(ddof=1)) / np.sqrt(v.size)
+        ci = (t975(v.size - 1) * float(v.std(ddof=1)) / np.sqrt(v.size)
               if v.size > 1 else float("nan"))
         worst = v.min() if k in HIGHER_IS_BETTER else v.max()
         metrics[k] = {"mean": float(v.mean()), "ci95": float(ci), "worst": float(worst), "n": int(v.size)}
