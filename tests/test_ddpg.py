@@ -91,7 +91,8 @@ def test_presets():
         ("caps_sigma", 0.0, "caps"),
         ("noise", "pink", "noise"),
         ("hidden", (), "hidden"),
-        ("q_max", float("inf"), "q_max"),
+        ("q_max", float("nan"), "q_max"),
+        ("q_max", -float("inf"), "q_max"),
         ("critic_hidden", (64, 0), "critic_hidden"),
     ],
 )
@@ -136,6 +137,9 @@ def test_q_max_caps_the_bootstrapped_value_only():
     torch.testing.assert_close(agent.target(b.reward, b.next_obs, b.discount), b.reward + 0.99 * 2.5)
     set_constant_q(agent.critic_target, [5.0, -3.0])  # below the cap: untouched
     torch.testing.assert_close(agent.target(b.reward, b.next_obs, b.discount), b.reward - 0.99 * 3.0)
+    off = DDPG(OBS, ACT, preset("td3", target_noise=0.0, q_max=float("inf")))  # inf: no cap
+    set_constant_q(off.critic_target, [5e6, 3e6])
+    torch.testing.assert_close(off.target(b.reward, b.next_obs, b.discount), b.reward + 0.99 * 3e6)
 
 
 def test_single_critic_and_ensemble_targets():

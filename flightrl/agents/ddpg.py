@@ -88,7 +88,8 @@ class DDPGConfig:
     max_grad_norm: float | None = None  # clip both actor and critic gradients; None = off
     # Upper bound on the bootstrapped min_i Q'_i(s', a'). Set it to the most a return can be,
     # e.g. alive / (1 - gamma) for flightrl's rewards (never above `alive` per step): a critic
-    # that overestimates past it cannot feed that into its own targets. None = off.
+    # that overestimates past it cannot feed that into its own targets. None or inf = off (inf:
+    # how a TOML file turns off a cap it inherits).
     q_max: float | None = None
     policy_delay: int = 2  # actor and target updates every this many critic updates
     target_noise: float = 0.2  # target policy smoothing std (action units); 0 = off
@@ -179,7 +180,8 @@ class DDPGConfig:
                 self.max_grad_norm is None or self.max_grad_norm > 0,
                 "max_grad_norm must be > 0 or None",
             ),
-            (self.q_max is None or math.isfinite(self.q_max), "q_max must be a finite number or None"),
+            (self.q_max is None or not math.isnan(self.q_max) and self.q_max > -math.inf,
+             "q_max must be a number, inf (no cap) or None"),
             (self.policy_delay >= 1, "policy_delay must be >= 1"),
             (
                 self.target_noise >= 0 and self.target_noise_clip >= 0,
@@ -471,7 +473,7 @@ class DDPG(UpdateSchedule):
         if self.cfg.n_critics > 2 and self.cfg.ensemble_target == "pair":
             q = q[torch.randperm(self.cfg.n_critics, generator=self.gen, device=self.device)[:2]]
         q = q.amin(dim=0)
-        if self.cfg.q_max is not None:
+        if self.cfg.q_max is not None and self.cfg.q_max < math.inf:
             q.clamp_(max=self.cfg.q_max)
         return torch.addcmul(reward, discount, q)
 

@@ -9,6 +9,8 @@ Shapes: B samples, N critics. `critic(obs, action)` returns Q of shape (N, B).
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -29,7 +31,7 @@ def td_target(critic_target, actor_target, reward: torch.Tensor, next_obs: torch
         if members is not None:
             q_next = q_next[members]
         q_next = q_next.amin(0)  # clipped double Q
-        if q_max is not None:
+        if q_max is not None and q_max < math.inf:
             q_next = q_next.clamp(max=q_max)
         return reward + discount * q_next
 
