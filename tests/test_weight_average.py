@@ -76,6 +76,9 @@ def test_files_that_cannot_be_averaged_are_refused_and_nothing_is_written(rounds
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and words in err[0], err
         assert not out.exists()
+    for empty in ("", " "):
+        assert main(["average", str(mine), "--out", empty]) == 2
+        assert "--out is empty" in capsys.readouterr().err
     out.write_bytes(b"keep me")
     assert main(["average", str(mine), "--out", str(out)]) == 2
     assert "exists: another name, or --force" in capsys.readouterr().err

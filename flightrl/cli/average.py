@@ -16,6 +16,8 @@ def _cmd_average(args: argparse.Namespace) -> int:
     from flightrl import atomic
     from flightrl.agents.weight_average import average_policies
 
+    if not args.out.strip():
+        raise ValueError("--out is empty: name the policy file to write, e.g. --out average.pt")
     out = Path(args.out)
     if out.exists() and not args.force:
         raise ValueError(f"--out {out} exists: another name, or --force to replace it")
