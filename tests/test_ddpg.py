@@ -94,6 +94,7 @@ def test_presets():
         ("q_max", float("nan"), "q_max"),
         ("q_max", -float("inf"), "q_max"),
         ("critic_hidden", (64, 0), "critic_hidden"),
+        ("critic_norm_layers", -1, "critic_norm_layers"),
     ],
 )
 def test_config_validation(field, value, match):

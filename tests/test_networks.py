@@ -46,11 +46,13 @@ def test_actor_gradients_match_autograd(activation):
 
 
 @pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
-@pytest.mark.parametrize("layer_norm", [False, True])
+@pytest.mark.parametrize("layer_norm, norm_layers", [(False, 0), (True, 0), (True, 1)])
 @pytest.mark.parametrize("n", [1, 2, 3])
-def test_critic_gradients_match_autograd(activation, layer_norm, n):
+def test_critic_gradients_match_autograd(activation, layer_norm, norm_layers, n):
     torch.manual_seed(1)
-    critics = Critics(OBS, ACT, n, (16, 8), activation, layer_norm)
+    critics = Critics(OBS, ACT, n, (16, 8), activation, layer_norm, norm_layers)
+    norms = [type(x).__name__ for x in critics.net].count("EnsembleLayerNorm")
+    assert norms == (0 if not layer_norm else norm_layers or 2)
     with torch.no_grad():  # LayerNorm starts at gain 1, bias 0: move it, so its grads are general
         for p in critics.parameters():
             p.add_(0.1 * torch.randn(p.shape))

@@ -66,6 +66,7 @@ class DDPGConfig:
     # (flightrl.agents.anchor), so a hover settles on the reference, not a few cm off it.
     trim_anchor: bool = False
     critic_layer_norm: bool = False  # LayerNorm after each hidden critic layer
+    critic_norm_layers: int = 0  # with critic_layer_norm: only the first this many (0 = all)
     n_critics: int = 2  # 1 = DDPG, 2 = clipped double Q, > 2 = ensemble
     ensemble_target: str = "pair"  # n_critics > 2: min over a random "pair" or over "all"
     # optimisation
@@ -183,6 +184,8 @@ class DDPGConfig:
             (self.q_max is None or not math.isnan(self.q_max) and self.q_max > -math.inf,
              "q_max must be a number, inf (no cap) or None"),
             (self.policy_delay >= 1, "policy_delay must be >= 1"),
+            (0 <= self.critic_norm_layers <= max_layers,
+             f"critic_norm_layers must be in 0..{max_layers} (0 = all)"),
             (
                 self.target_noise >= 0 and self.target_noise_clip >= 0,
                 "target_noise(_clip) must be >= 0",
@@ -340,7 +343,7 @@ class DDPG(UpdateSchedule):
                                     self.anchor).to(self.device)
             self.critic = Critics(
                 obs_dim, act_dim, cfg.n_critics, cfg.critic_hidden or cfg.hidden, cfg.activation,
-                cfg.critic_layer_norm,
+                cfg.critic_layer_norm, cfg.critic_norm_layers,
             ).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
@@ -606,7 +609,8 @@ class DDPG(UpdateSchedule):
         optimiser moments (learning rates stay this cfg's); noise, random streams, counters and
         schedules stay fresh, and exploration uses the actor from the first step (no uniform
         phase before ``learning_starts``)."""
-        self._check_compatible(state, ("hidden", "activation", "n_critics", "critic_layer_norm"))
+        self._check_compatible(state, ("hidden", "activation", "n_critics", "critic_layer_norm",
+                                        "critic_norm_layers"))
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
         self._set_learning_rates()
@@ -626,15 +630,15 @@ class DDPG(UpdateSchedule):
                 group["lr"] = lr
 
     def _check_compatible(self, state: dict, keys: tuple[str, ...] = (
-            "hidden", "activation", "n_critics", "critic_layer_norm", "noise")) -> None:
+            "hidden", "activation", "n_critics", "critic_layer_norm", "critic_norm_layers",
+            "noise")) -> None:
         """A ValueError unless `state` was saved with this agent's dims and `keys` settings."""
         saved = state["config"]
         for key in keys:
             mine = getattr(self.cfg, key)
-            if (tuple(saved[key]) if key == "hidden" else saved[key]) != mine:
-                raise ValueError(
-                    f"checkpoint has {key}={saved[key]!r}, this agent {getattr(self.cfg, key)!r}"
-                )
+            theirs = saved.get(key, DDPGConfig.__dataclass_fields__[key].default)  # older files
+            if (tuple(theirs) if key == "hidden" else theirs) != mine:
+                raise ValueError(f"checkpoint has {key}={theirs!r}, this agent {mine!r}")
         if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
             raise ValueError(
                 f"checkpoint has obs/act dims {(state['obs_dim'], state['act_dim'])}, "

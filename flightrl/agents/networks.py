@@ -136,13 +136,16 @@ class Critics(nn.Module):
         hidden: tuple[int, ...],
         activation: str,
         layer_norm: bool = False,
+        norm_layers: int = 0,
     ) -> None:
+        """``layer_norm``: LayerNorm after the hidden layers, the first ``norm_layers`` of them
+        (0 = all)."""
         super().__init__()
         sizes = (obs_dim + act_dim, *hidden)
         layers: list[nn.Module] = []
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
             layers.append(EnsembleLinear(n, a, b))
-            if layer_norm:
+            if layer_norm and (norm_layers == 0 or i < norm_layers):
                 layers.append(EnsembleLayerNorm(n, b))
             layers.append(ACTIVATIONS[activation]())
         layers.append(EnsembleLinear(n, sizes[-1], 1))
