@@ -606,6 +606,17 @@ sys.exit(main(["train", "--config", cfg, "--no-progress"]))
     assert not (tmp_path / "logs").exists()
 
 
+def test_a_cap_on_the_value_below_the_most_a_return_can_be_is_refused(tmp_path, capsys):
+    """The default caps the bootstrapped value at alive / (1 - gamma) = 100; a config that
+    raises gamma (or alive) without raising the cap would bias every target: refused."""
+    cfg = tmp_path / "gamma.toml"
+    cfg.write_text(f'[train]\nlogdir = "{tmp_path / "logs"}"\n[agent]\ngamma = 0.995\n')
+    assert main(["train", "--config", str(cfg), "--no-progress"]) == 2
+    line = _one_error_line(capsys)
+    assert "agent.q_max (100) is below the most a return can be" in line and "= 200" in line, line
+    assert not (tmp_path / "logs").exists()
+
+
 # ------------------------------------------------------------------------------- quiet exits
 def _spawn_until_the_run_line(cfg: Path, run: str) -> tuple[subprocess.Popen, list[str]]:
     """`flightrl train` in a child, read up to its "run ..." line (the collector starts next)."""

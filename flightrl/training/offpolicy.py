@@ -161,28 +161,32 @@ class TrainConfig:
 
 # The embedded default: quadrotor hover from 1 m / 15 deg offsets, tuned to reach the hover bar
 # in few gradient updates (bench/results/training.md, "Hover in seconds"):
-# - a quarter of an update per env step, from 8 envs with the physics at 500 Hz (hover flies
-#   the same at 500 Hz as at 1 kHz), batch 64 (a cheap update), learning from step 2k;
-# - fast critic targets (tau 0.02): the value of staying up travels back 4x sooner, and the
-#   first crash-free evaluation comes after ~6k updates instead of ~19k; the actor target stays
-#   slow (actor_tau 0.005), a smooth policy to bootstrap from and to keep;
+# - a quarter of an update per env step, from 8 envs with the physics at 250 Hz (hover flies
+#   the same at 250 Hz as at 500 Hz and 1 kHz, for a third less CPU a step), batch 64 (a cheap
+#   update), learning from step 2k;
+# - fast critic targets (tau 0.02): the value of staying up travels back 4x sooner; the actor
+#   target stays slow (actor_tau 0.005), a smooth policy to bootstrap from and to keep;
 # - centimetres made visible: the fine position error tanh(e / 5 cm) in the observation and the
-#   position weight of the reward raised from 2 to 10 over the 30k-step offset curriculum.
+#   position weight of the reward raised from 2 to 10 over the 30k-step offset curriculum;
+# - layer norm after the critics' first hidden layer only (critic_norm_layers = 1), with the
+#   bootstrapped value capped at the most a return can be (q_max = alive / (1 - gamma)): the bar
+#   in ~24k steps instead of ~38k, each update ~20 % cheaper. Without any layer norm it is as
+#   fast but falls apart after the bar; with it on both layers it is slower.
 # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
-# blurs the critic so much that the policy never gets precise. Layer norm in the critics keeps
-# the policy from collapsing between evaluations. The shipped policies were trained with the
-# slower schedule in configs/base-utd1.toml, which their configs extend.
+# blurs the critic so much that the policy never gets precise. The shipped policies were trained
+# with the slower schedule in configs/base-utd1.toml, which their configs extend.
 DEFAULT_CONFIG = TrainConfig(
     train=TrainSettings(run="quad-hover", algo="td3", steps=100_000, envs=8, eval_every=4_000,
                         eval_episodes=8, curriculum_start=0.3, curriculum_steps=30_000,
                         curriculum_pos_weight=10.0),
     env=EnvConfig(
-        aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5, sim_hz=500.0,
+        aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5, sim_hz=250.0,
         fine_scale=0.05, init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
         reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.1,
                              smooth=0.5, crash_penalty=10.0, cost_cap=1.0),
     ),
-    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, batch_size=64, actor_lr=1e-3,
+    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, critic_norm_layers=1, q_max=100.0,
+                     batch_size=64, actor_lr=1e-3,
                      critic_lr=1e-3, gamma=0.99, tau=0.02, actor_tau=0.005, gradient_steps=0.25,
                      learning_starts=2_000, loss="huber", target_noise=0.05,
                      target_noise_clip=0.1, sigma_init=0.1, sigma_final=0.02,
@@ -346,6 +350,11 @@ class Trainer:
         # With env.privileged the critics see the privileged block too, the actor what a policy
         # file's env gives it (every block before it): an asymmetric actor-critic.
         self.actor_layout = [x for x in self.obs_layout if x[0] != "privileged"]
+        most = cfg.env.reward.alive / (1.0 - cfg.agent.gamma) if cfg.agent.gamma < 1 else math.inf
+        if cfg.agent.q_max is not None and cfg.agent.q_max < most * (1.0 - 1e-9):
+            raise ValueError(f"agent.q_max ({cfg.agent.q_max:g}) is below the most a return can be, "
+                             f"env.reward.alive / (1 - agent.gamma) = {most:g}: raise it, or inf for "
+                             f"no cap")
         agent = DDPG(obs_dim, act_dim, cfg.agent, seed=t.seed,
                      actor_obs_dim=self.actor_layout[-1][2],
                      anchor=anchor_spec(self.actor_layout) if cfg.agent.trim_anchor else None)
