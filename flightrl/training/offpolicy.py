@@ -170,8 +170,8 @@ class TrainConfig:
 #   position weight of the reward raised from 2 to 10 over the 30k-step offset curriculum;
 # - layer norm after the critics' first hidden layer only (critic_norm_layers = 1), with the
 #   bootstrapped value capped at the most a return can be (q_max = alive / (1 - gamma)): the bar
-#   in ~24k steps instead of ~38k, each update ~20 % cheaper. Without any layer norm it is as
-#   fast but falls apart after the bar; with it on both layers it is slower.
+#   in ~24k steps instead of ~38k, with one layer norm an update instead of two. Without any
+#   layer norm it is as fast but falls apart after the bar; with it on both layers it is slower.
 # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
 # blurs the critic so much that the policy never gets precise. The shipped policies were trained
 # with the slower schedule in configs/base-utd1.toml, which their configs extend.
