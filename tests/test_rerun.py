@@ -533,7 +533,7 @@ def test_training_sends_its_evaluations_to_the_runs_event_log(tmp_path, monkeypa
                      "--no-progress"]) == 0
     rows = read_rrd_rows(tmp_path / "logs" / "ev" / "rerun" / "events.rrd", "/events")
     texts = [r["TextLog:text"] for r in rows]
-    assert any(t.startswith("eval at step 600 (online actor): success") for t in texts), texts
-    assert any(t.startswith("eval at step 600 (target actor)") for t in texts), texts
+    assert any(t.startswith("eval at step 600 (target actor): success") for t in texts), texts
+    assert not any("(online actor)" in t for t in texts), texts  # the default flies the target alone
     assert all(r["train_step"] == 600 for r in rows)
     assert f"learning curves: flightrl plot {Path('logs') / 'ev'}" in capsys.readouterr().err

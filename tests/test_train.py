@@ -219,7 +219,7 @@ def test_rounds_can_be_kept_and_evaluated_in_another_wind(tmp_path):
     `eval_wind` flies the rounds in calm air while training flies in a breeze."""
     cfg = tmp_path / "keep.toml"
     cfg.write_text(FAST.format(steps=2000, logdir=tmp_path / "logs").replace(
-        "logdir =", 'keep_policies = true\neval_wind = "calm"\nlogdir =').replace(
+        "logdir =", 'keep_policies = true\neval_online = true\neval_wind = "calm"\nlogdir =').replace(
         'manoeuvre = "hover:duration=2"', 'manoeuvre = "hover:duration=2"\nwind = "steady:speed=4"'))
     assert main(["train", "--config", str(cfg), "--run", "keep", "--no-progress"]) == 0
     run = tmp_path / "logs" / "keep"

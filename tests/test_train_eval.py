@@ -87,8 +87,8 @@ def test_episodes_that_end_at_different_steps_each_get_their_own_log():
 
 
 def test_rounds_in_the_evaluation_process_score_as_rounds_in_the_trainer(tmp_path):
-    background = _train(tmp_path, "background", workers=1)
-    here = _train(tmp_path, "here", workers=0, extra="eval_async = false")
+    background = _train(tmp_path, "background", workers=1, extra="eval_online = true")
+    here = _train(tmp_path, "here", workers=0, extra="eval_online = true\neval_async = false")
     a, b = _evals(background), _evals(here)
     assert [(r["step"], r["actor"]) for r in a] == [(500, "online"), (500, "target"),
                                                    (1000, "online"), (1000, "target")]
@@ -104,7 +104,7 @@ def test_rounds_in_the_evaluation_process_score_as_rounds_in_the_trainer(tmp_pat
 
 
 def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
-    rows = _evals(_train(tmp_path, "once", steps=1000, eval_every=500))
+    rows = _evals(_train(tmp_path, "once", steps=1000, eval_every=500, extra="eval_online = true"))
     assert [(r["step"], r["actor"]) for r in rows] == [
         (500, "online"), (500, "target"), (1000, "online"), (1000, "target")]
 
@@ -112,9 +112,30 @@ def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
 @pytest.mark.parametrize("background", [False, True])
 def test_without_eval_target_a_round_flies_the_online_actor_alone(tmp_path, background):
     run = _train(tmp_path, "online", steps=1000, eval_every=500,
-                 extra="eval_target = false" + ("" if background else "\neval_async = false"))
+                 extra="eval_online = true\neval_target = false" + ("" if background else "\neval_async = false"))
     assert [(r["step"], r["actor"]) for r in _evals(run)] == [(500, "online"), (1000, "online")]
     assert torch.load(run / "policy.pt", weights_only=False)["extra"]["actor"] == "online"
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_the_default_rounds_fly_the_target_actor_alone(tmp_path, background):
+    """The embedded default evaluates the Polyak-averaged target only: its rows, policy.pt and
+    policy_last.pt are the target's."""
+    assert resolve_config(None).train.eval_online is False
+    run = _train(tmp_path, "target", steps=1000, eval_every=500,
+                 extra="" if background else "eval_async = false")
+    assert [(r["step"], r["actor"]) for r in _evals(run)] == [(500, "target"), (1000, "target")]
+    for name in ("policy.pt", "policy_last.pt"):
+        assert torch.load(run / name, weights_only=False)["extra"]["actor"] == "target", name
+
+
+def test_a_round_with_no_actor_to_fly_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "none.toml"
+    cfg.write_text(RUN.format(steps=1000, workers=1, eval_every=500, logdir=tmp_path / "logs",
+                              extra="eval_online = false\neval_target = false"))
+    assert main(["train", "--config", str(cfg), "--no-progress"]) == 2
+    assert "eval_online and eval_target cannot both be false" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
 
 
 def test_evaluation_by_time_adds_rounds_between_the_step_cadence(tmp_path):
@@ -146,7 +167,8 @@ def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, mo
     # In the background the patched function is the forked evaluation process's.
     _scaled_after_first_round(monkeypatch, evaluator if background else offpolicy)
     run = _train(tmp_path, "bar", steps=5000, workers=1 if background else 0, eval_every=500,
-                 extra="" if background else "eval_async = false", flags=("--until-bar",))
+                 extra="eval_online = true" + ("" if background else "\neval_async = false"),
+                 flags=("--until-bar",))
     steps = [r["step"] for r in _evals(run)]
     assert "at the bar (no crash, pos RMSE <= 0.1 m) at step 1000" in capsys.readouterr().err
     last = torch.load(run / "checkpoints" / "last.pt", weights_only=False)["step"]

@@ -94,6 +94,7 @@ class TrainSettings:
     eval_every_s: float = 0.0  # also evaluate once this many s passed since the last one; 0 = off
     eval_async: bool = True  # fly evaluation rounds in a process of their own while training goes on
     eval_episodes: int = 5
+    eval_online: bool = True  # evaluate the online actor (false: the target alone; see eval_target)
     eval_target: bool = True  # evaluate the Polyak-averaged target actor too, not only the online one
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
     eval_wind: str = ""  # "" = the training wind; e.g. "calm" to select policies on calm precision
@@ -136,6 +137,8 @@ class TrainSettings:
              f"buffer_size must be <= {MAX_BUFFER_SIZE:,} transitions, got {self.buffer_size:,}"),
             (self.eval_every > 0 and self.checkpoint_every > 0 and self.log_every > 0,
              "eval_every, checkpoint_every and log_every must be > 0"),
+            (self.eval_online or self.eval_target,
+             "eval_online and eval_target cannot both be false: a round needs an actor to fly"),
             (1 <= self.eval_episodes <= MAX_EVAL_EPISODES,
              f"eval_episodes must be in 1..{MAX_EVAL_EPISODES:,}, got {self.eval_episodes:,}"),
             (1 <= self.torch_threads <= MAX_TORCH_THREADS,
@@ -172,13 +175,16 @@ class TrainConfig:
 #   bootstrapped value capped at the most a return can be (q_max = alive / (1 - gamma)): the bar
 #   in ~24k steps instead of ~38k, with one layer norm an update instead of two. Without any
 #   layer norm it is as fast but falls apart after the bar; with it on both layers it is slower.
+# - the evaluation flies the slow target actor alone (eval_online = false): it is at the bar
+#   first or with the online actor in 9 of 10 seeds, it did not crash again after it in any of
+#   4 seeds where the online actor did in 3, and a round costs half the CPU.
 # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
 # blurs the critic so much that the policy never gets precise. The shipped policies were trained
 # with the slower schedule in configs/base-utd1.toml, which their configs extend.
 DEFAULT_CONFIG = TrainConfig(
     train=TrainSettings(run="quad-hover", algo="td3", steps=100_000, envs=8, eval_every=4_000,
-                        eval_episodes=8, curriculum_start=0.3, curriculum_steps=30_000,
-                        curriculum_pos_weight=10.0),
+                        eval_episodes=8, eval_online=False, curriculum_start=0.3,
+                        curriculum_steps=30_000, curriculum_pos_weight=10.0),
     env=EnvConfig(
         aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5, sim_hz=250.0,
         fine_scale=0.05, init=InitRanges(pos=1.0, att=15.0, vel=0.3, rates=0.3),
@@ -423,14 +429,16 @@ class Trainer:
         return row
 
     def evaluate(self, step: int) -> EvalResult | None:
-        """Evaluate the online actor and (with `eval_target`) its Polyak-averaged target; keep
-        the better as `policy.pt` when it beats the best so far. The round's metrics are the
-        online actor's. While collecting, with `eval_async`, the round flies in the evaluation
-        process and this returns None: `poll_evals` hands it over when it is done (a round
-        still in flight is waited for first)."""
-        actors = {"online": self.agent.actor}
-        if self.cfg.train.eval_target:
-            actors["target"] = self.agent.actor_target
+        """Evaluate the online actor (`eval_online`) and its Polyak-averaged target
+        (`eval_target`); keep the better as `policy.pt` when it beats the best so far. The
+        round's metrics are the online actor's when it flies, else the target's. While
+        collecting, with `eval_async`, the round flies in the evaluation process and this
+        returns None: `poll_evals` hands it over when it is done (a round still in flight is
+        waited for first)."""
+        t = self.cfg.train
+        actors = {name: actor for name, actor, on in (
+            ("online", self.agent.actor, t.eval_online),
+            ("target", self.agent.actor_target, t.eval_target)) if on}
         if self.evaluator is not None and self._collecting:
             self._take(self.evaluator.wait())
             if self.sink is not None:  # the recording flies the actors as they are now
@@ -465,9 +473,9 @@ class Trainer:
         for which, ev in evals.items():
             self.loop.log.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
             self._log_eval_event(step, which, ev)
-        save = self.agent.save_policy
-        save(self.run_dir / "policy_last.pt", self._policy_extra(step, evals["online"]),
-             weights=weights["online"])
+        save, latest = self.agent.save_policy, next(iter(evals))  # online if it flew
+        save(self.run_dir / "policy_last.pt", self._policy_extra(step, evals[latest], actor=latest),
+             weights=weights[latest])
         if self.cfg.train.keep_policies:  # for choosing a policy on a validation set later
             (self.run_dir / "rounds").mkdir(exist_ok=True)
             for which, ev in evals.items():
@@ -478,7 +486,7 @@ class Trainer:
             self.best = eval_score(evals[which])
             save(self.run_dir / "policy.pt", self._policy_extra(step, evals[which], actor=which),
                  weights=weights[which])
-        return EvalResult(evals["online"], list(evals.values()), self.best)
+        return EvalResult(evals[latest], list(evals.values()), self.best)
 
     def checkpoint(self, step: int) -> None:
         if self._collecting:
