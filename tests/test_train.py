@@ -453,6 +453,8 @@ def test_a_warm_start_begins_from_the_other_runs_networks_with_fresh_counters(fi
     that actor from its first step."""
     source = load_checkpoint(finished_run / "checkpoints" / "last.pt")["agent"]
     cfg = _config(tmp_path, steps=400)  # below learning_starts (500): no update changes them
+    # policy_last.pt is then the online actor, the one that explores
+    cfg.write_text(cfg.read_text().replace("logdir =", "eval_online = true\nlogdir =", 1))
     assert main(["train", "--config", str(cfg), "--run", "w", "--init-from", str(finished_run),
                  "--no-progress"]) == 0
     run = tmp_path / "logs" / "w"
