@@ -176,8 +176,8 @@ class TrainConfig:
 #   in ~24k steps instead of ~38k, with one layer norm an update instead of two. Without any
 #   layer norm it is as fast but falls apart after the bar; with it on both layers it is slower.
 # - the evaluation flies the slow target actor alone (eval_online = false): it is at the bar
-#   first or with the online actor in 9 of 10 seeds, it did not crash again after it in any of
-#   4 seeds where the online actor did in 3, and a round costs half the CPU.
+#   first or with the online actor in 9 of 10 seeds, it crashed again after it in 2 of 112
+#   rounds over 6 seeds (the online actor: 5 of 76 over 4), and a round costs half the CPU.
 # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
 # blurs the critic so much that the policy never gets precise. The shipped policies were trained
 # with the slower schedule in configs/base-utd1.toml, which their configs extend.
