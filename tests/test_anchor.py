@@ -13,7 +13,7 @@ from flightrl import atomic
 from flightrl.agents import export as ex
 from flightrl.agents.anchor import anchor_spec, anchor_vectors
 from flightrl.agents.networks import AnchoredActor, backward, forward_saving, make_actor
-from flightrl.agents.policy_file import load_policy, payload
+from flightrl.agents.policy_file import load_policy
 from flightrl.cli import main
 from flightrl.envs.flight_env import EnvConfig, FlightEnv
 
