@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -33,6 +34,7 @@ import torch
 
 
 def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int, env_workers: int = 1) -> float:
+    from flightrl.envs import EnvConfig
     from flightrl.training.config import merge
     from flightrl.training.offpolicy import DEFAULT_CONFIG, Trainer, resolve_config
 
@@ -41,8 +43,11 @@ def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int, env_work
             "train": {"steps": steps, "seed": seed, "envs": 2, "env_workers": env_workers, "eval_every": 10**9,
                       "checkpoint_every": 10**9, "log_every": 500, "save_buffer": False,
                       "logdir": tmp, "run": "bench"},
+            # SB3's env: the registered QuadHover-v0, physics at EnvConfig's own rate
+            "env": {"sim_hz": EnvConfig().sim_hz},
             "agent": {"hidden": hidden, "batch_size": 256, "learning_starts": starts,
-                      "gradient_steps": 1.0, "critic_layer_norm": False},  # SB3 has no LN
+                      "gradient_steps": 1.0, "critic_layer_norm": False,  # SB3 has no LN
+                      "q_max": math.inf},  # nor a cap on the value
         }, base=merge(DEFAULT_CONFIG, {}))
         Trainer(cfg, Path(tmp) / "bench", progress=False).run()
         rows = [json.loads(x) for x in (Path(tmp) / "bench" / "metrics.jsonl").read_text().splitlines()]
