@@ -62,8 +62,13 @@ def time_to_bar(run: Path, rmse: float, t0: float | None = None) -> dict:
     for r in evals:
         if at_bar(r, rmse):
             wall = (r["time"] - t0) if t0 is not None else r.get("wall_s")
+            after = {}  # the rounds after the bar's: step -> whether any actor crashed in it
+            for x in evals:
+                if x["step"] > r["step"]:
+                    after[x["step"]] = after.get(x["step"], False) or x["crash_rate"] > 0
             return {"run": run.name, "reached": True, "step": r["step"], "wall_s": wall,
-                    "rmse": r["pos_rmse_m"], "curve": curve, "final": evals[-1]}
+                    "rmse": r["pos_rmse_m"], "curve": curve, "final": evals[-1],
+                    "rounds_after": len(after), "crashed_after": sum(after.values())}
     return {"run": run.name, "reached": False, "curve": curve, "final": evals[-1] if evals else None}
 
 
@@ -193,23 +198,30 @@ def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float) -> bool:
 
 
 def table(results: list[dict], sb3: list[dict], args) -> str:
-    lines = ["| run | reached | steps to bar | wall s to bar | final eval RMSE m | whole run s |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| run | reached | steps to bar | wall s to bar | rounds after it that crashed | "
+             "final eval RMSE m | whole run s |", "|---|---|---|---|---|---|---|"]
     for r in results + sb3:
         fin = r.get("final")
         final = f"{fin['pos_rmse_m']:.3f}" if fin else "-"
         if r["reached"]:
-            lines.append(f"| {r['run']} | yes | {r['step']} | {r['wall_s']:.1f} | {final} | "
-                         f"{r.get('total_s', 0):.0f} |")
+            crashed = (f"{r['crashed_after']} of {r['rounds_after']}" if "rounds_after" in r
+                       else "-")
+            lines.append(f"| {r['run']} | yes | {r['step']} | {r['wall_s']:.1f} | {crashed} | "
+                         f"{final} | {r.get('total_s', 0):.0f} |")
         else:
-            lines.append(f"| {r['run']} | **no** (in {r.get('total_s', 0):.0f} s) | - | - | {final} | "
-                         f"{r.get('total_s', 0):.0f} |")
+            lines.append(f"| {r['run']} | **no** (in {r.get('total_s', 0):.0f} s) | - | - | - | "
+                         f"{final} | {r.get('total_s', 0):.0f} |")
     walls = [r["wall_s"] for r in results if r["reached"]]
     if results:
         n = len(results)
         med = statistics.median([r["wall_s"] if r["reached"] else float("inf") for r in results])
         worst = max([r["wall_s"] if r["reached"] else float("inf") for r in results])
         lines += ["", f"flightrl: {len(walls)}/{n} seeds at the bar; median {med:.1f} s, worst {worst:.1f} s."]
+        after = [r for r in results if r.get("rounds_after")]
+        if after:
+            lines.append(f"Rounds after the bar that crashed: {sum(r['crashed_after'] for r in after)} "
+                         f"of {sum(r['rounds_after'] for r in after)} over {len(after)} seeds "
+                         "(the rounds that were flown: with --full, the whole run).")
     for r in sb3:
         lines.append(f"SB3 TD3 seed {r['seed']}: " + (f"{r['wall_s']:.1f} s ({r['step']} steps)"
                                                     if r["reached"] else f"not reached in {r['total_s']:.0f} s"))

@@ -194,3 +194,55 @@ def test_evaluate_actor_summarises_an_eval_round():
                         {"pos": 0.05, "att": 1.0})
     assert ev["episodes"] == 2 and 0.0 <= ev["crash_rate"] <= 1.0
     assert ev["pos_rmse_worst_m"] >= ev["pos_rmse_m"] > 0.0
+
+
+def _never_crashing(monkeypatch, module) -> None:
+    """The real evaluation with its crashes removed: every round is at a bar of 100 m."""
+    real = module.evaluate_actor
+    monkeypatch.setattr(module, "evaluate_actor",
+                        lambda actor, *args: {**real(actor, *args), "crash_rate": 0.0})
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_rounds_after_the_bar_fly_the_mean_of_the_target_rounds(tmp_path, capsys, monkeypatch,
+                                                                background):
+    _never_crashing(monkeypatch, evaluator if background else offpolicy)
+    extra = ("average_rounds = 2\nbar_rmse = 100.0\nkeep_policies = true"
+             + ("" if background else "\neval_async = false"))
+    run = _train(tmp_path, "avg", steps=2000, workers=1 if background else 0, extra=extra)
+    assert [(r["step"], r["actor"]) for r in _evals(run)] == [
+        (500, "target"), (1000, "average"), (1500, "average"), (2000, "average")]
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    window = ckpt["average_window"]
+    assert len(window) == 2  # the rounds at 1500 and 2000
+    for k, v in ckpt["agent"]["actor_target"].items():  # the window's newest weights are the target actor's now
+        torch.testing.assert_close(window[-1][k], v)
+    last = torch.load(run / "policy_last.pt", weights_only=False)
+    assert last["extra"]["actor"] == "average"
+    for k, v in last["state_dict"].items():
+        torch.testing.assert_close(v, (window[0][k] + window[1][k]) / 2)
+    # the first average is of the bar round's target and the next round's: it differs from both
+    first = torch.load(run / "rounds" / "policy-1000-average.pt", weights_only=False)["state_dict"]
+    bar_round = torch.load(run / "rounds" / "policy-500-target.pt", weights_only=False)["state_dict"]
+    assert any(not torch.equal(first[k], bar_round[k]) for k in first)
+    # a resumed run goes on averaging the same window
+    capsys.readouterr()
+    cfg = resolve_config(str(run / "config.toml"))
+    assert main(["train", "--resume", str(run), "--steps", "3000", "--no-progress"]) == 0
+    assert "the averaging window (2 rounds)" in capsys.readouterr().err
+    assert cfg.train.average_rounds == 2
+    assert [r["actor"] for r in _evals(run)][-2:] == ["average", "average"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("average_rounds = 2\neval_target = false\neval_online = true",
+     "average_rounds averages the target actor's rounds: it needs eval_target = true"),
+    ("average_rounds = 257", "average_rounds must be in 0..256, got 257"),
+])
+def test_an_average_it_cannot_take_is_refused(tmp_path, capsys, extra, message):
+    cfg = tmp_path / "refused.toml"
+    cfg.write_text(RUN.format(steps=1000, workers=1, eval_every=500, logdir=tmp_path / "logs",
+                              extra=extra))
+    assert main(["train", "--config", str(cfg), "--no-progress"]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()

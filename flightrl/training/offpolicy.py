@@ -10,7 +10,8 @@ The run directory `logs/<run>/` holds:
                       buffer-<step>.npz (the replay buffer), written atomically
     policy.pt         the best policy by evaluation (actor + observation spec), for `flightrl eval`
     policy_last.pt    the latest policy
-    rounds/           with train.keep_policies: policy-<step>-<online|target>.pt of every round
+    rounds/           with train.keep_policies: policy-<step>-<online|target|average>.pt of
+                      every round
     eval/             evaluation flight logs and recordings
     lock              while a run is on: its pid (see `flightrl.training.loop.RunLock`)
 
@@ -40,12 +41,15 @@ import torch
 from flightrl import atomic
 from flightrl.agents.anchor import anchor_spec
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
+from flightrl.agents.networks import make_actor
 from flightrl.agents.policy_file import (
     check_interface,
     env_settings_of,
     is_policy_file,
     load_policy,
 )
+from flightrl.agents.weight_average import MAX_POLICIES as MAX_AVERAGE_ROUNDS
+from flightrl.agents.weight_average import RoundWindow
 from flightrl.envs.flight_env import EnvConfig, FlightEnv, InitRanges, RewardWeights
 from flightrl.training.checkpoint import (
     bad,
@@ -67,6 +71,7 @@ from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.traini
     MetricsLog,
     RunLoop,
     StopAtBar,
+    at_bar,
     check_run_name,
     check_settings,
     resolve_run,
@@ -96,6 +101,11 @@ class TrainSettings:
     eval_episodes: int = 5
     eval_online: bool = True  # evaluate the online actor (false: the target alone; see eval_target)
     eval_target: bool = True  # evaluate the Polyak-averaged target actor too, not only the online one
+    # From the first round where the target actor is at the bar (bar_rmse, no crash), rounds fly
+    # the mean of its weights at the rounds since, the last `average_rounds` of them, in its
+    # place ("average": stochastic weight averaging, the wobble between rounds averaged out);
+    # 0 = off. Training is the same either way.
+    average_rounds: int = 0
     eval_manoeuvre: str = ""  # "" = the training manoeuvre
     eval_wind: str = ""  # "" = the training wind; e.g. "calm" to select policies on calm precision
     keep_policies: bool = False  # also keep every round's actors, rounds/policy-<step>-<actor>.pt
@@ -139,6 +149,10 @@ class TrainSettings:
              "eval_every, checkpoint_every and log_every must be > 0"),
             (self.eval_online or self.eval_target,
              "eval_online and eval_target cannot both be false: a round needs an actor to fly"),
+            (0 <= self.average_rounds <= MAX_AVERAGE_ROUNDS,
+             f"average_rounds must be in 0..{MAX_AVERAGE_ROUNDS}, got {self.average_rounds}"),
+            (self.eval_target or not self.average_rounds,
+             "average_rounds averages the target actor's rounds: it needs eval_target = true"),
             (1 <= self.eval_episodes <= MAX_EVAL_EPISODES,
              f"eval_episodes must be in 1..{MAX_EVAL_EPISODES:,}, got {self.eval_episodes:,}"),
             (1 <= self.torch_threads <= MAX_TORCH_THREADS,
@@ -300,6 +314,8 @@ class Trainer:
         self.evaluator: AsyncEvaluator | None = None  # with eval_async, while collecting
         self._snapshots: dict[int, tuple[dict, float]] = {}  # step -> (actor weights, wall s)
         self._done: list[tuple[int, EvalResult]] = []  # finished rounds not yet polled
+        # The target actor's weights at the rounds since its first at the bar (average_rounds).
+        self.window = RoundWindow(cfg.train.average_rounds) if cfg.train.average_rounds else None
 
     # ------------------------------------------------------------------------------ set-up
     def run(self) -> dict:
@@ -430,30 +446,48 @@ class Trainer:
 
     def evaluate(self, step: int) -> EvalResult | None:
         """Evaluate the online actor (`eval_online`) and its Polyak-averaged target
-        (`eval_target`); keep the better as `policy.pt` when it beats the best so far. The
-        round's metrics are the online actor's when it flies, else the target's. While
-        collecting, with `eval_async`, the round flies in the evaluation process and this
-        returns None: `poll_evals` hands it over when it is done (a round still in flight is
-        waited for first)."""
-        t = self.cfg.train
-        actors = {name: actor for name, actor, on in (
-            ("online", self.agent.actor, t.eval_online),
-            ("target", self.agent.actor_target, t.eval_target)) if on}
-        if self.evaluator is not None and self._collecting:
+        (`eval_target`), or the average of the target's rounds in its place (`average_rounds`);
+        keep the better as `policy.pt` when it beats the best so far. The round's metrics are
+        the online actor's when it flies, else the other's. While collecting, with
+        `eval_async`, the round flies in the evaluation process and this returns None:
+        `poll_evals` hands it over when it is done (a round still in flight is waited for
+        first, so the window knows whether the bar was met)."""
+        collecting_async = self.evaluator is not None and self._collecting
+        if collecting_async:
             self._take(self.evaluator.wait())
-            if self.sink is not None:  # the recording flies the actors as they are now
-                self._record_eval_episode(step)
-            weights = {k: {n: v.detach().clone() for n, v in a.state_dict().items()}
-                       for k, a in actors.items()}
+        weights = self._round_weights()
+        if self.sink is not None:  # the recording flies the actors as they are now
+            self._record_eval_episode(step)
+        if collecting_async:
             self._snapshots[step] = (weights, self.loop.elapsed())
             self.evaluator.submit(step, weights)
             return None
         wall = self.loop.elapsed()
-        args = self._eval_args()
-        evals = {k: evaluate_actor(a, *args) for k, a in actors.items()}
-        if self.sink is not None:
-            self._record_eval_episode(step)
-        return self._finish_round(step, wall, {k: a.state_dict() for k, a in actors.items()}, evals)
+        args, spec = self._eval_args(), self.agent.actor_spec()
+        evals = {}
+        for name, state in weights.items():
+            actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]),
+                               spec["activation"], spec.get("anchor"))
+            actor.load_state_dict(state)
+            evals[name] = evaluate_actor(actor.requires_grad_(False), *args)
+        return self._finish_round(step, wall, weights, evals)
+
+    def _round_weights(self) -> dict[str, dict]:
+        """Copies of the weights this round flies, by actor name."""
+        t = self.cfg.train
+
+        def copy(module: torch.nn.Module) -> dict:
+            return {n: v.detach().clone() for n, v in module.state_dict().items()}
+
+        weights = {"online": copy(self.agent.actor)} if t.eval_online else {}
+        if t.eval_target:
+            target = copy(self.agent.actor_target)
+            if self.window is not None and self.window.started:
+                self.window.add(target)
+                weights["average"] = self.window.mean()
+            else:
+                weights["target"] = target
+        return weights
 
     def poll_evals(self, wait: bool = False) -> list[tuple[int, EvalResult]]:
         """The evaluation rounds finished since the last call (`wait`: the one in flight too)."""
@@ -469,7 +503,11 @@ class Trainer:
             self._done.append((step, self._finish_round(step, wall, weights, evals)))
 
     def _finish_round(self, step: int, wall: float, weights: dict, evals: dict) -> EvalResult:
-        """Write a round's rows and policy files; `weights` are the actors' at `step`."""
+        """Write a round's rows and policy files; `weights` are the actors' at `step`. The
+        first round whose target actor is at the bar starts the averaging window."""
+        if (self.window is not None and not self.window.started and "target" in evals
+                and at_bar(evals["target"], self.cfg.train.bar_rmse)):
+            self.window.add(weights["target"])
         for which, ev in evals.items():
             self.loop.log.write("eval", step, actor=which, wall_s=round(wall, 1), **ev)
             self._log_eval_event(step, which, ev)
@@ -593,6 +631,8 @@ class Trainer:
             "buffer_capacity": buffer.capacity,
             "obs_layout": self.obs_layout, "config_toml": to_toml(self.cfg),
         }
+        if self.window is not None:
+            ckpt["average_window"] = self.window.state()
         atomic.torch_save(ckpt, self.ckpt_dir / "last.pt")
         self._sweep_orphan_buffers(buf_name or "")
 
@@ -653,6 +693,12 @@ class Trainer:
             restored += f", replay buffer ({len(buffer):,} transitions)"
         else:
             restored += "; the replay buffer was not saved (save_buffer = false): it starts empty"
+        if self.window is not None and ckpt.get("average_window"):  # absent: saved before the bar
+            try:
+                self.window.load(ckpt["average_window"], agent.actor_target.state_dict())
+            except ValueError as e:
+                raise bad(path, str(e)) from None
+            restored += f", the averaging window ({len(self.window)} rounds)"
         print(f"restored {restored} from {path} at step {ckpt['step']}", file=sys.stderr)
         return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
 
