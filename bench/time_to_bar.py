@@ -178,7 +178,9 @@ def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float) -> bool:
         ax.plot(t, y, color="tab:blue", alpha=0.3, lw=1)
         interp.append(np.interp(grid, t, y, left=np.nan, right=y[-1]))
     if interp:
-        ax.plot(grid, np.nanmedian(np.array(interp), axis=0), color="tab:blue", lw=2.5,
+        curves = np.array(interp)
+        started = ~np.isnan(curves).all(axis=0)  # the median from the first evaluation on
+        ax.plot(grid[started], np.nanmedian(curves[:, started], axis=0), color="tab:blue", lw=2.5,
                 label=f"flightrl default, median of {len(interp)} seeds")
     for i, r in enumerate(sb3):
         t = [c[0] for c in r["curve"]]
@@ -204,7 +206,7 @@ def table(results: list[dict], sb3: list[dict], args) -> str:
         fin = r.get("final")
         final = f"{fin['pos_rmse_m']:.3f}" if fin else "-"
         if r["reached"]:
-            crashed = (f"{r['crashed_after']} of {r['rounds_after']}" if "rounds_after" in r
+            crashed = (f"{r['crashed_after']} of {r['rounds_after']}" if r.get("rounds_after")
                        else "-")
             lines.append(f"| {r['run']} | yes | {r['step']} | {r['wall_s']:.1f} | {crashed} | "
                          f"{final} | {r.get('total_s', 0):.0f} |")

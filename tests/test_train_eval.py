@@ -112,7 +112,8 @@ def test_a_run_is_not_evaluated_twice_at_its_last_step(tmp_path):
 @pytest.mark.parametrize("background", [False, True])
 def test_without_eval_target_a_round_flies_the_online_actor_alone(tmp_path, background):
     run = _train(tmp_path, "online", steps=1000, eval_every=500,
-                 extra="eval_online = true\neval_target = false" + ("" if background else "\neval_async = false"))
+                 extra="eval_online = true\neval_target = false\naverage_rounds = 0"
+                 + ("" if background else "\neval_async = false"))
     assert [(r["step"], r["actor"]) for r in _evals(run)] == [(500, "online"), (1000, "online")]
     assert torch.load(run / "policy.pt", weights_only=False)["extra"]["actor"] == "online"
 

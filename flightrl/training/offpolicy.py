@@ -152,7 +152,8 @@ class TrainSettings:
             (0 <= self.average_rounds <= MAX_AVERAGE_ROUNDS,
              f"average_rounds must be in 0..{MAX_AVERAGE_ROUNDS}, got {self.average_rounds}"),
             (self.eval_target or not self.average_rounds,
-             "average_rounds averages the target actor's rounds: it needs eval_target = true"),
+             "average_rounds averages the target actor's rounds: it needs eval_target = true "
+             "(or average_rounds = 0)"),
             (1 <= self.eval_episodes <= MAX_EVAL_EPISODES,
              f"eval_episodes must be in 1..{MAX_EVAL_EPISODES:,}, got {self.eval_episodes:,}"),
             (1 <= self.torch_threads <= MAX_TORCH_THREADS,
@@ -190,14 +191,21 @@ class TrainConfig:
 #   in ~24k steps instead of ~38k, with one layer norm an update instead of two. Without any
 #   layer norm it is as fast but falls apart after the bar; with it on both layers it is slower.
 # - the evaluation flies the slow target actor alone (eval_online = false): it is at the bar
-#   first or with the online actor in 9 of 10 seeds, it crashed again after it in 2 of 112
-#   rounds over 6 seeds (the online actor: 5 of 76 over 4), and a round costs half the CPU.
+#   first or with the online actor in 9 of 10 seeds, and a round costs half the CPU;
+# - the actor anchored at trim (trim_anchor): it commands exactly hover on the reference at
+#   rest, so the hover it settles to is the reference. Unanchored, the late rounds held 5-10 cm
+#   steady offsets, each round another;
+# - from the target actor's first round at the bar on, the rounds fly the mean of its weights
+#   at the last 12 rounds (average_rounds = 12), which averages out the wobble between rounds:
+#   over 10 seeds no round after the bar crashed (unaveraged and unanchored: 2 of 112 over 6)
+#   and the last rounds fly 0.012-0.051 m (median 0.016; the PID 0.038).
 # Target-policy smoothing is kept small (0.05, clip 0.1): TD3's 0.2 / 0.5 on motor commands
 # blurs the critic so much that the policy never gets precise. The shipped policies were trained
 # with the slower schedule in configs/base-utd1.toml, which their configs extend.
 DEFAULT_CONFIG = TrainConfig(
     train=TrainSettings(run="quad-hover", algo="td3", steps=100_000, envs=8, eval_every=4_000,
-                        eval_episodes=8, eval_online=False, curriculum_start=0.3,
+                        eval_episodes=8, eval_online=False, average_rounds=12,
+                        curriculum_start=0.3,
                         curriculum_steps=30_000, curriculum_pos_weight=10.0),
     env=EnvConfig(
         aircraft="quadrotor", manoeuvre="hover:duration=10", action_scale=0.5, sim_hz=250.0,
@@ -205,7 +213,8 @@ DEFAULT_CONFIG = TrainConfig(
         reward=RewardWeights(alive=1.0, pos=2.0, vel=0.1, att=0.5, rate=0.01, action=0.1,
                              smooth=0.5, crash_penalty=10.0, cost_cap=1.0),
     ),
-    agent=DDPGConfig(hidden=(64, 64), critic_layer_norm=True, critic_norm_layers=1, q_max=100.0,
+    agent=DDPGConfig(hidden=(64, 64), trim_anchor=True, critic_layer_norm=True,
+                     critic_norm_layers=1, q_max=100.0,
                      batch_size=64, actor_lr=1e-3,
                      critic_lr=1e-3, gamma=0.99, tau=0.02, actor_tau=0.005, gradient_steps=0.25,
                      learning_starts=2_000, loss="huber", target_noise=0.05,
