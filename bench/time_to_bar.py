@@ -158,7 +158,15 @@ def _evaluate_fn():
     return evaluate
 
 
-def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float) -> bool:
+def pid_rmse() -> float:
+    """The PID's mean position RMSE (m) on the training-time evaluation's 8 episodes."""
+    rec = _evaluate_fn()("pid", "hover:duration=10", episodes=8, seed=10_000, aircraft="quadrotor",
+                         init=EVAL_INIT)
+    return rec["aggregate"]["metrics"]["pos_rmse_m"]["mean"]
+
+
+def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float,
+         pid: float | None = None) -> bool:
     try:
         import matplotlib
 
@@ -185,8 +193,11 @@ def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float) -> bool:
     for i, r in enumerate(sb3):
         t = [c[0] for c in r["curve"]]
         y = [c[2] for c in r["curve"]]
-        ax.plot(t, y, color="tab:red", alpha=0.7, lw=1.5, label="SB3 TD3 (defaults)" if i == 0 else None)
+        ax.plot(t, y, color="tab:red", alpha=0.7, lw=1.5, marker="o", ms=4,
+                label="SB3 TD3 (defaults)" if i == 0 else None)
     ax.axhline(rmse, color="k", ls="--", lw=1, label=f"bar: {rmse} m, no crash")
+    if pid is not None:
+        ax.axhline(pid, color="tab:green", ls=":", lw=1.5, label=f"PID, the same episodes: {pid:.3f} m")
     ax.set_yscale("log")
     ax.set_xlabel("wall-clock from process start, s")
     ax.set_ylabel("eval position RMSE, m (8 episodes)")
@@ -257,14 +268,16 @@ def main() -> None:
         r = run_sb3(s, args.rmse, args.budget)
         print(f"sb3 seed {s}: " + (f"{r['wall_s']:.1f} s" if r["reached"] else "not reached"), flush=True)
         sb3.append(r)
+    pid = pid_rmse()
     png = args.out.with_suffix(".png")
-    has_png = plot(results, sb3, png, args.rmse)
+    has_png = plot(results, sb3, png, args.rmse, pid)
     cmd = "python bench/time_to_bar.py " + " ".join(sys.argv[1:])
     text = "\n".join([
         "# Time to the hover bar", "",
         f"`{cmd}` on {os.cpu_count()} cores. The bar: the first training-time evaluation with no",
         f"crash and mean position RMSE <= {args.rmse} m (8 episodes from 1 m / 15 deg offsets).",
-        "Wall-clock from process start to the end of that evaluation.", "",
+        "Wall-clock from process start to the end of that evaluation. The PID flies the same",
+        f"episodes at {pid:.3f} m.", "",
         table(results, sb3, args), "",
         f"![learning curves]({png.name})" if has_png else "(matplotlib missing: no plot)", ""])
     args.out.write_text(text)
