@@ -728,3 +728,34 @@ def test_every_experiment_config_resolves(path):
     assert cfg.train.run  # each names its own run (none inherits its base's run directory)
     if "extends" in path.read_text():
         assert cfg.train.run == path.stem
+
+
+# The settings the embedded default has moved on since the shipped policies were trained, each
+# with a value that is none of theirs (a flag flips): every shipped config pins them, so a new
+# default never changes the recipe of a shipped policy.
+MOVED_DEFAULTS = {"train": {"average_rounds": 3, "eval_online": None},
+                  "env": {"sim_hz": 333.0},
+                  "agent": {"trim_anchor": None, "critic_norm_layers": 2, "q_max": 1234.0}}
+
+
+@pytest.mark.parametrize("path", sorted(p for p in CONFIGS.glob("*.toml") if p.stem != "sweep-hover"),
+                         ids=lambda p: p.stem)
+def test_shipped_configs_do_not_follow_the_default_where_it_moved(path):
+    import dataclasses
+
+    from flightrl.training.offpolicy import DEFAULT_CONFIG
+
+    def moved_table(table: str, values: dict):
+        now = getattr(DEFAULT_CONFIG, table)
+        return dataclasses.replace(now, **{k: (not getattr(now, k)) if v is None else v
+                                           for k, v in values.items()})
+
+    moved = dataclasses.replace(DEFAULT_CONFIG, **{t: moved_table(t, v) for t, v in MOVED_DEFAULTS.items()})
+    for table, values in MOVED_DEFAULTS.items():  # every moved value differs from the default's
+        for key in values:
+            assert getattr(getattr(moved, table), key) != getattr(getattr(DEFAULT_CONFIG, table), key)
+    here, there = resolve_config(str(path)), resolve_config(str(path), base=moved)
+    for table, values in MOVED_DEFAULTS.items():
+        for key in values:
+            assert getattr(getattr(here, table), key) == getattr(getattr(there, table), key), (
+                f"{path.name}: {table}.{key} follows the embedded default; pin it")
