@@ -11,7 +11,7 @@ import torch
 from flightrl.agents.networks import make_actor
 from flightrl.cli import main
 from flightrl.evaluation.runner import evaluate, evaluate_lockstep
-from flightrl.training import evaluator, offpolicy
+from flightrl.training import evaluator
 from flightrl.training.evaluator import evaluate_actor
 from flightrl.training.loop import EvalResult, StopAtBar
 from flightrl.training.offpolicy import resolve_config
@@ -165,8 +165,8 @@ def _scaled_after_first_round(monkeypatch, module) -> None:
 @pytest.mark.parametrize("background", [False, True])
 def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, monkeypatch,
                                                             background):
-    # In the background the patched function is the forked evaluation process's.
-    _scaled_after_first_round(monkeypatch, evaluator if background else offpolicy)
+    # The patched function flies the rounds in the trainer and, forked, in the evaluation process.
+    _scaled_after_first_round(monkeypatch, evaluator)
     run = _train(tmp_path, "bar", steps=5000, workers=1 if background else 0, eval_every=500,
                  extra="eval_online = true" + ("" if background else "\neval_async = false"),
                  flags=("--until-bar",))
@@ -207,7 +207,7 @@ def _never_crashing(monkeypatch, module) -> None:
 @pytest.mark.parametrize("background", [False, True])
 def test_rounds_after_the_bar_fly_the_mean_of_the_target_rounds(tmp_path, capsys, monkeypatch,
                                                                 background):
-    _never_crashing(monkeypatch, evaluator if background else offpolicy)
+    _never_crashing(monkeypatch, evaluator)
     extra = ("average_rounds = 2\nbar_rmse = 100.0\nkeep_policies = true"
              + ("" if background else "\neval_async = false"))
     run = _train(tmp_path, "avg", steps=2000, workers=1 if background else 0, extra=extra)

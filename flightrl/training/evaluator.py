@@ -55,6 +55,18 @@ class EvaluatorError(RuntimeError):
     pass
 
 
+def fly_round(spec: Mapping, args: tuple, weights: Mapping[str, dict]) -> dict[str, dict]:
+    """One round: each named actor's weights (an actor of `spec`, `DDPG.actor_spec()`) flown by
+    `evaluate_actor(actor, *args)`; its summaries by name."""
+    out = {}
+    for name, state in weights.items():
+        actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]),
+                           spec["activation"], spec.get("anchor"))
+        actor.load_state_dict(state)
+        out[name] = evaluate_actor(actor.requires_grad_(False), *args)
+    return out
+
+
 class _Rounds:
     """The evaluation process's state: the actor spec and the round's arguments."""
 
@@ -62,14 +74,7 @@ class _Rounds:
         self.spec, self.args = dict(spec), args
 
     def fly(self, weights: Mapping[str, dict]) -> dict[str, dict]:
-        out = {}
-        for name, state in weights.items():
-            actor = make_actor(self.spec["obs_dim"], self.spec["act_dim"],
-                               tuple(self.spec["hidden"]), self.spec["activation"],
-                               self.spec.get("anchor"))
-            actor.load_state_dict(state)
-            out[name] = evaluate_actor(actor.requires_grad_(False), *self.args)
-        return out
+        return fly_round(self.spec, self.args, weights)
 
     def close(self) -> None:
         pass

@@ -41,7 +41,6 @@ import torch
 from flightrl import atomic
 from flightrl.agents.anchor import anchor_spec
 from flightrl.agents.ddpg import DDPG, PRESETS, DDPGConfig
-from flightrl.agents.networks import make_actor
 from flightrl.agents.policy_file import (
     check_interface,
     env_settings_of,
@@ -60,7 +59,7 @@ from flightrl.training.checkpoint import (
 )
 from flightrl.training.collector import Collector
 from flightrl.training.config import load_toml, merge, to_toml
-from flightrl.training.evaluator import EVAL_SEED, AsyncEvaluator, evaluate_actor
+from flightrl.training.evaluator import EVAL_SEED, AsyncEvaluator, fly_round
 from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.training.offpolicy's before the loop had its module)
     MAX_EVAL_EPISODES,
     MAX_STEPS,
@@ -472,13 +471,7 @@ class Trainer:
             self.evaluator.submit(step, weights)
             return None
         wall = self.loop.elapsed()
-        args, spec = self._eval_args(), self.agent.actor_spec()
-        evals = {}
-        for name, state in weights.items():
-            actor = make_actor(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]),
-                               spec["activation"], spec.get("anchor"))
-            actor.load_state_dict(state)
-            evals[name] = evaluate_actor(actor.requires_grad_(False), *args)
+        evals = fly_round(self.agent.actor_spec(), self._eval_args(), weights)
         return self._finish_round(step, wall, weights, evals)
 
     def _round_weights(self) -> dict[str, dict]:
