@@ -44,8 +44,8 @@ def replay(run: Path, k: int, rmse: float) -> list[tuple[int, float, float]]:
         return []
     bar = at[0]
     weights = [torch.load(p, weights_only=False)["state_dict"] for _, p in rounds]
-    actor = load_policy(rounds[0][1]).module
-    env = load_policy(rounds[0][1]).extra["env"]
+    first = load_policy(rounds[0][1])
+    actor, env = first.module, first.extra["env"]
     t, e = cfg.train, cfg.env
     out = []
     for i in range(bar + 1, len(rounds)):

@@ -62,13 +62,11 @@ def time_to_bar(run: Path, rmse: float, t0: float | None = None) -> dict:
     for r in evals:
         if at_bar(r, rmse):
             wall = (r["time"] - t0) if t0 is not None else r.get("wall_s")
-            after = {}  # the rounds after the bar's: step -> whether any actor crashed in it
-            for x in evals:
-                if x["step"] > r["step"]:
-                    after[x["step"]] = after.get(x["step"], False) or x["crash_rate"] > 0
+            later = [x for x in evals if x["step"] > r["step"]]  # the rounds after the bar's
+            crashed = {x["step"] for x in later if x["crash_rate"] > 0}  # any actor crashed
             return {"run": run.name, "reached": True, "step": r["step"], "wall_s": wall,
                     "rmse": r["pos_rmse_m"], "curve": curve, "final": evals[-1],
-                    "rounds_after": len(after), "crashed_after": sum(after.values())}
+                    "rounds_after": len({x["step"] for x in later}), "crashed_after": len(crashed)}
     return {"run": run.name, "reached": False, "curve": curve, "final": evals[-1] if evals else None}
 
 

@@ -46,8 +46,8 @@ def flightrl_sps(steps: int, starts: int, hidden: list[int], seed: int, env_work
             # SB3's env: the registered QuadHover-v0, physics at EnvConfig's own rate
             "env": {"sim_hz": EnvConfig().sim_hz},
             "agent": {"hidden": hidden, "batch_size": 256, "learning_starts": starts,
-                      "gradient_steps": 1.0, "critic_layer_norm": False,  # SB3 has no LN
-                      "q_max": math.inf},  # nor a cap on the value
+                      "gradient_steps": 1.0, "critic_layer_norm": False,  # SB3 has no LN,
+                      "q_max": math.inf, "trim_anchor": False},  # no cap and no trim anchor
         }, base=merge(DEFAULT_CONFIG, {}))
         Trainer(cfg, Path(tmp) / "bench", progress=False).run()
         rows = [json.loads(x) for x in (Path(tmp) / "bench" / "metrics.jsonl").read_text().splitlines()]

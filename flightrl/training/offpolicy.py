@@ -482,13 +482,11 @@ class Trainer:
             return {n: v.detach().clone() for n, v in module.state_dict().items()}
 
         weights = {"online": copy(self.agent.actor)} if t.eval_online else {}
-        if t.eval_target:
-            target = copy(self.agent.actor_target)
-            if self.window is not None and self.window.started:
-                self.window.add(target)
-                weights["average"] = self.window.mean()
-            else:
-                weights["target"] = target
+        if t.eval_target and self.window is not None and self.window.started:
+            self.window.add(self.agent.actor_target.state_dict())  # the window keeps a copy
+            weights["average"] = self.window.mean()
+        elif t.eval_target:
+            weights["target"] = copy(self.agent.actor_target)
         return weights
 
     def poll_evals(self, wait: bool = False) -> list[tuple[int, EvalResult]]:
