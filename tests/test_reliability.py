@@ -1433,6 +1433,7 @@ ENV_FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
     "agent_hz": ENV_FLOATS, "sim_hz": ENV_FLOATS, "episode_s": ENV_FLOATS, "lead_in_s": ENV_FLOATS,
     "lookahead": st.integers(-5, 10**9), "lookahead_s": ENV_FLOATS, "origin_agl": ENV_FLOATS,
     "max_pos_error": ENV_FLOATS, "action_scale": ENV_FLOATS}))
+@example(kw={"max_pos_error": 1.3407807929942597e+154})  # its square overflows a float
 def test_fuzz_env_config_values(kw):
     try:
         env = FlightEnv(manoeuvre="hover:duration=1", **kw)

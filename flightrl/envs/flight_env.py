@@ -356,7 +356,7 @@ class FlightEnv(gym.Env):
         self._hover_list = self.hover.tolist()
         self._span_up = (cfg.action_scale * (high - self.hover)).tolist()
         self._span_down = (cfg.action_scale * (self.hover - low)).tolist()
-        self._max_err2 = cfg.max_pos_error**2
+        self._max_err2 = cfg.max_pos_error * cfg.max_pos_error  # inf, not OverflowError, past 1e154
         self._n_obs = n_obs
         self._init_scale = 1.0
         self.state = None
