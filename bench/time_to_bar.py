@@ -15,6 +15,10 @@ stopped with SIGINT once it reaches the bar, or after --budget s (with --full it
 end, which also gives the final RMSE and the whole run's time). The SB3 baseline is TD3 with
 its defaults on the registered env, evaluated every 10k steps with the same episodes, for the
 same budget. Results: bench/results/time_to_bar.md and time_to_bar.png (learning curves).
+
+The host's speed is measured at the start and at the end of the sitting (`host_speed`: raw JSBSim
+steps/s and the default agent's update time), so that sittings on a shared machine can be told
+apart: the steps to the bar are the same under a seed, the seconds move with the host.
 """
 
 from __future__ import annotations
@@ -156,6 +160,49 @@ def _evaluate_fn():
     return evaluate
 
 
+def host_speed(repeats: int = 5) -> dict:
+    """This host's speed now, best of `repeats`: raw `fdm.run()` calls/s of the default env's
+    model at its physics rate, and ms per update of the default agent on a random batch."""
+    import numpy as np
+    import timeit
+
+    from flightrl.agents.anchor import anchor_spec
+    from flightrl.agents.ddpg import DDPG
+    from flightrl.envs import FlightEnv
+    from flightrl.training.offpolicy import resolve_config
+
+    cfg = resolve_config()
+    env = FlightEnv(config=cfg.env)
+    env.reset(seed=0)
+    fdm = env.sim.fdm
+    raw = 5000 / min(timeit.repeat(fdm.run, number=5000, repeat=repeats))
+    obs_dim = env.observation_space.shape[0]
+    agent = DDPG(obs_dim, env.n_act, cfg.agent, seed=0,
+                 anchor=anchor_spec(env.obs_layout) if cfg.agent.trim_anchor else None)
+    env.close()
+    buffer = agent.make_buffer(4096)
+    rng = np.random.default_rng(0)
+    for _ in range(4096):
+        obs = rng.normal(size=obs_dim).astype(np.float32)
+        buffer.add(obs, rng.uniform(-1, 1, env.n_act).astype(np.float32), np.float32(1.0), obs,
+                   np.zeros(1, bool))
+    batches = list(buffer.sample(200 * cfg.agent.batch_size, agent.sample_rng).split(200))
+
+    def updates():
+        for batch in batches:
+            agent.update(batch)
+
+    update_ms = min(timeit.repeat(updates, number=1, repeat=repeats)) / len(batches) * 1e3
+    return {"jsbsim_steps_per_s": raw, "update_ms": update_ms}
+
+
+def host_line(start: dict, end: dict) -> str:
+    return (f"Host speed at the start / end of the sitting (`host_speed`, best of 5): raw JSBSim "
+            f"{start['jsbsim_steps_per_s'] / 1e3:.0f}k / {end['jsbsim_steps_per_s'] / 1e3:.0f}k "
+            f"steps/s, the default agent's update {start['update_ms']:.2f} / "
+            f"{end['update_ms']:.2f} ms.")
+
+
 def pid_rmse() -> float:
     """The PID's mean position RMSE (m) on the training-time evaluation's 8 episodes."""
     rec = _evaluate_fn()("pid", "hover:duration=10", episodes=8, seed=10_000, aircraft="quadrotor",
@@ -255,6 +302,7 @@ def main() -> None:
         print(table([time_to_bar(r, args.rmse) for r in args.runs], [], args))
         return
     logdir = ROOT / "logs"
+    host_start = host_speed()
     results = []
     for s in range(args.first_seed, args.first_seed + args.seeds):
         r = run_flightrl(s, args.rmse, args.budget, args.full, logdir, args.config)
@@ -266,6 +314,7 @@ def main() -> None:
         r = run_sb3(s, args.rmse, args.budget)
         print(f"sb3 seed {s}: " + (f"{r['wall_s']:.1f} s" if r["reached"] else "not reached"), flush=True)
         sb3.append(r)
+    host_end = host_speed()
     pid = pid_rmse()
     png = args.out.with_suffix(".png")
     has_png = plot(results, sb3, png, args.rmse, pid)
@@ -275,7 +324,7 @@ def main() -> None:
         f"`{cmd}` on {os.cpu_count()} cores. The bar: the first training-time evaluation with no",
         f"crash and mean position RMSE <= {args.rmse} m (8 episodes from 1 m / 15 deg offsets).",
         "Wall-clock from process start to the end of that evaluation. The PID flies the same",
-        f"episodes at {pid:.3f} m.", "",
+        f"episodes at {pid:.3f} m.", "", host_line(host_start, host_end), "",
         table(results, sb3, args), "",
         f"![learning curves]({png.name})" if has_png else "(matplotlib missing: no plot)", ""])
     args.out.write_text(text)
