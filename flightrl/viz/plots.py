@@ -524,6 +524,14 @@ def _smooth(y: np.ndarray, n: int) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
+def _actor_tag(actor: str) -> str:
+    """A legend prefix for an evaluated actor; "average" (`train.average_rounds`) flies in the
+    target actor's place from its first round at the bar on, so its line continues the target's."""
+    if actor == "average":
+        return "averaged target (from the bar on): "
+    return f"{actor} actor: " if actor else ""
+
+
 def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike) -> list[Path]:
     """Learning curves of a training run directory: ``<out_dir>/learning_curves.png``.
 
@@ -561,7 +569,7 @@ def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike) -> list[Pat
     rmse = []
     for actor in actors:
         ev = [r for r in evals if str(r.get("actor", "")) == actor]
-        tag = f"{actor} actor: " if actor else ""
+        tag = _actor_tag(actor)
         rmse += [(ev, "pos_rmse_m", f"{tag}position RMSE (mean)", {"marker": "o", "ms": 3}),
                  (ev, "pos_rmse_worst_m", f"{tag}position RMSE (worst episode)",
                   {"ls": "--", "marker": ".", "ms": 3})]
@@ -569,7 +577,7 @@ def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike) -> list[Pat
     rates = []
     for actor in actors:
         ev = [r for r in evals if str(r.get("actor", "")) == actor]
-        tag = f"{actor} actor: " if actor else ""
+        tag = _actor_tag(actor)
         rates += [(ev, "success_rate", f"{tag}success rate", {"marker": "o", "ms": 3}),
                   (ev, "crash_rate", f"{tag}crash rate", {"ls": ":", "marker": ".", "ms": 3})]
     add("evaluation success", rates)
