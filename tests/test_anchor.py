@@ -51,7 +51,8 @@ def _still(obs: np.ndarray, spec: dict) -> np.ndarray:
 
 
 def test_the_anchor_zeroes_every_error_block_and_keeps_the_attitude():
-    env = _env(fine_scale=0.05, att_fine_scale=0.03, pos_integral=0.5, lookahead_att=True)
+    env = _env(fine_scale=0.05, att_fine_scale=0.03, pos_integral=0.5, lookahead_att=True,
+               action_history=2)
     try:
         obs, _ = env.reset(seed=3)
         for _ in range(20):  # off the reference: every block nonzero
@@ -60,8 +61,8 @@ def test_the_anchor_zeroes_every_error_block_and_keeps_the_attitude():
         still = _still(obs, anchor_spec(env.obs_layout))
     finally:
         env.close()
-    for name in ("pos_error", "vel_error", "lookahead", "rate_error", "prev_action", "pos_integral",
-                 "pos_fine", "att_fine"):
+    for name in ("pos_error", "vel_error", "lookahead", "rate_error", "prev_action", "action_history",
+                 "pos_integral", "pos_fine", "att_fine"):
         s, e = layout[name]
         assert np.any(obs[s:e] != 0) and np.all(still[s:e] == 0), name
     identity = np.array([1, 0, 0, 0, 1, 0], np.float32)

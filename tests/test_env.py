@@ -238,6 +238,66 @@ def test_observation_blocks_match_their_definitions():
     assert np.all(np.abs(blocks["att_fine"]) > 1e-3)  # the random actions tilted it on every axis
 
 
+def test_action_history_holds_the_actions_before_the_previous_one():
+    """`action_history = 3`: the three actions before the previous one, newest first, zeros
+    before the episode's first steps, cleared by a reset; the observation is the step's."""
+    env = FlightEnv(action_history=3)
+    n = env.n_act
+    names = [name for name, *_ in env.obs_layout]
+    assert names[names.index("prev_action") + 1] == "action_history"
+    assert env.observation_space.shape[0] == FlightEnv().observation_space.shape[0] + 3 * n
+    layout = {name: (a, b) for name, a, b in env.obs_layout}
+    a, b = layout["action_history"]
+    rng = np.random.default_rng(0)
+    for episode in range(2):
+        obs, _ = env.reset(seed=episode)
+        assert np.all(obs[a:b] == 0)
+        actions = []
+        for _ in range(6):
+            actions.append(rng.uniform(-0.3, 0.3, n).astype(np.float32))
+            obs, *_ = env.step(actions[-1])
+            before = actions[-2::-1][:3]  # the actions before the previous one, newest first
+            want = np.concatenate(before + [np.zeros(n)] * (3 - len(before)))
+            np.testing.assert_allclose(obs[a:b], want, atol=1e-7)
+            assert np.array_equal(obs, env.observation())
+    with pytest.raises(ValueError, match=r"action_history must be in \[0, 32\]"):
+        FlightEnv(action_history=33)
+
+
+def test_every_setting_that_shapes_the_observation_is_stored_in_policy_files():
+    """A policy file stores the env settings of its interface (`ENV_KEYS`), so that an
+    evaluation builds the observation the actor was trained on: any EnvConfig setting that
+    changes the observation layout must be one of them."""
+    import dataclasses
+
+    from flightrl.agents.policy_file import ENV_KEYS
+    from flightrl.envs.flight_env import EnvConfig
+
+    base = FlightEnv().obs_layout
+    shaping = []
+    for f in dataclasses.fields(EnvConfig):
+        default = getattr(EnvConfig(), f.name)
+        if isinstance(default, bool):
+            value = not default
+        elif isinstance(default, int):
+            value = default + 1
+        elif isinstance(default, float):
+            value = default * 0.5 if default else 0.05
+        elif f.name == "residual":
+            value = "pid"
+        else:
+            continue
+        try:
+            env = FlightEnv(config=EnvConfig(**{f.name: value}))
+        except ValueError:
+            continue
+        if env.obs_layout != base:
+            shaping.append(f.name)
+        env.close()
+    assert {"lookahead", "fine_scale", "action_history", "residual"} <= set(shaping)
+    assert set(shaping) - {"privileged"} <= set(ENV_KEYS), set(shaping) - set(ENV_KEYS)
+
+
 def test_attitude_lookahead_shows_the_reference_attitude_ahead():
     """`lookahead_att`: R_ref(t + k h)^T R at each look-ahead point, recomputed plainly; just
     before a flip the current attitude error is ~0 while the points ahead already show it."""

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 # Observation blocks that are zero on a still reference (the previous action at hover).
-ZERO_BLOCKS = ("pos_error", "vel_error", "lookahead", "rate_error", "prev_action", "rotor_speed",
-               "pos_integral", "pos_fine", "att_fine", "residual_base")
+ZERO_BLOCKS = ("pos_error", "vel_error", "lookahead", "rate_error", "prev_action", "action_history",
+               "rotor_speed", "pos_integral", "pos_fine", "att_fine", "residual_base")
 # Blocks of 6-D attitude errors (first two columns of R_ref^T R) that are the identity there.
 IDENTITY_BLOCKS = ("att_error_6d", "att_lookahead")
 KEPT_BLOCKS = ("attitude", "privileged")  # the actor never sees "privileged"

@@ -38,8 +38,8 @@ POLICY_FORMAT = f"flightrl-policy-v{FORMAT_VERSION}"
 # under extra["env"] so that an evaluation builds the same interface. Domain randomisation
 # (`randomize`) is a training setting, not part of the interface: evaluations fly nominal.
 ENV_KEYS = ("agent_hz", "sim_hz", "lookahead", "lookahead_s", "lookahead_att", "action_scale",
-            "max_pos_error", "pos_integral", "fine_scale", "att_fine_scale", "residual",
-            "residual_scale")
+            "max_pos_error", "pos_integral", "fine_scale", "att_fine_scale", "action_history",
+            "residual", "residual_scale")
 
 
 class Policy:

@@ -57,6 +57,9 @@ OBS_BLOCKS: dict[str, tuple[str, str, str]] = {
     "prev_action": ("action, [-1, 1]", "controls",
                     "the previous action, clipped to [-1, 1], in control order (zeros at the "
                     "first step)"),
+    "action_history": ("action, [-1, 1]", "controls",
+                       "the H actions before the previous one, newest first, each in control "
+                       "order (zeros before the episode's first steps)"),
     "rotor_speed": ("1", "-", "rotor rpm / nominal rpm - 1, one per rotor"),
     "att_lookahead": ("1", "body FLU -> reference body at t + k h",
                       "R_ref(t + k h)^T R for k = 1..K, each as att_error_6d (6 per k)"),

@@ -10,6 +10,9 @@ Observation (float32, flat `Box`; every vector is in the body FLU frame unless s
     att_error_6d   6     R_ref^T R, first column then second (the 6-D rotation representation)
     rate_error     3     w - w_ref, rad/s
     prev_action    A     the previous (clipped) action, A = number of controls
+    action_history HA    (only with `action_history` = H > 0) the H actions before the previous
+                         one, most recent first (zeros before the episode's first steps): with
+                         the motors' lag, what the rotors are still doing
     rotor_speed    R     (helicopters only) rotor rpm / nominal - 1
     att_lookahead  6K    (only with `lookahead_att`) R_ref(t + k h)^T R for k = 1..K, 6-D as
                          att_error_6d: the attitude the reference is about to ask for
@@ -92,6 +95,7 @@ from flightrl.sim.wind import make_wind
 
 OBS_BOUND = 100.0  # observation elements are clipped to +-this (rotation entries to +-1)
 MAX_SUBSTEPS = 1000  # sim steps per agent step
+MAX_ACTION_HISTORY = 32  # past actions an observation may hold besides the previous one
 MAX_EPISODE_STEPS = 1_000_000  # agent steps per episode (the reference table is ~0.5 kB a step)
 
 
@@ -175,6 +179,8 @@ class EnvConfig:
     # Observe tanh(attitude error / att_fine_scale) too (rad; 0 = off): a degree of yaw error
     # as a large input, where the 6-D attitude error moves by 0.02.
     att_fine_scale: float = 0.0
+    # Observe the H actions before the previous one too (0 = off, at most MAX_ACTION_HISTORY).
+    action_history: int = 0
     # A residual policy: "pid" adds the agent's action, times `residual_scale`, to the classical
     # controller's (`flightrl.control`), which the `residual_base` block shows; "" = off.
     residual: str = ""
@@ -230,6 +236,9 @@ class EnvConfig:
             raise ValueError(f"fine_scale must be in [0, 10] m (0 = off), got {self.fine_scale}")
         if not 0.0 <= self.att_fine_scale <= 1.0:
             raise ValueError(f"att_fine_scale must be in [0, 1] rad (0 = off), got {self.att_fine_scale}")
+        if not 0 <= self.action_history <= MAX_ACTION_HISTORY:
+            raise ValueError(f"action_history must be in [0, {MAX_ACTION_HISTORY}] actions (0 = off), "
+                             f"got {self.action_history}")
         if not 0.0 <= self.pos_integral <= 100.0:
             raise ValueError(f"pos_integral must be in [0, 100] m s (0 = off), got {self.pos_integral}")
         if self.residual not in ("", "pid"):
@@ -380,6 +389,8 @@ class FlightEnv(gym.Env):
         sizes = [("pos_error", 3), ("vel_error", 3), ("lookahead", 3 * self.config.lookahead),
                  ("attitude", 9), ("att_error_6d", 6), ("rate_error", 3),
                  ("prev_action", self.n_act)]
+        if self.config.action_history:
+            sizes.append(("action_history", self.config.action_history * self.n_act))
         if self._rpm_nodes:
             sizes.append(("rotor_speed", len(self._rpm_nodes)))
         if self.config.lookahead_att:
@@ -493,6 +504,7 @@ class FlightEnv(gym.Env):
         self._event_next = 0
         self._apply_events()
         self._prev = [0.0] * self.n_act
+        self._history = [0.0] * (self.config.action_history * self.n_act)  # flat, newest first
         self._integral, self._integral_step = [0.0, 0.0, 0.0], k
         self._wind_now = None  # (mean, gust) ENU m/s as last written; calm air writes none
         self._apply_wind()
@@ -525,6 +537,8 @@ class FlightEnv(gym.Env):
         self.step_index += 1
         self._apply_wind()
         self.state = st = self.sim.state()
+        if self._history:  # the previous action joins the history as this step's becomes it
+            self._history = self._prev + self._history[:-self.n_act]
         self.measured_state = self._noise.measure(st) if self._noise is not None else st
         if self._residual is not None:
             self._next_base()
@@ -684,6 +698,8 @@ class FlightEnv(gym.Env):
         w_ref = self._ref["rates_list"][i]
         w0, w1, w2 = v[10] - w_ref[0], v[11] - w_ref[1], v[12] - w_ref[2]
         o += (*rot, m00, m10, m20, m01, m11, m21, w0, w1, w2, *action)
+        if self._history:
+            o += self._history
         if self._rpm_nodes:
             nominal = self.spec_aircraft.nominal_rpm
             o += [nd.get_double_value() / nominal - 1.0 for nd in self._rpm_nodes]

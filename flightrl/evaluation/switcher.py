@@ -96,8 +96,8 @@ class _Flyer:
                 env_layout = [(n, *b) for n, b in blocks.items()]
                 raise ValueError(f"{label}: its observation block {name}:{end - start} is not in "
                                  f"the show's env ({policy_file.layout_text(env_layout)})")
-            if name == "prev_action":
-                prev = range(len(index), len(index) + end - start)
+            if name in ("prev_action", "action_history"):  # actions, in the env's units
+                prev = [*prev, *range(len(index), len(index) + end - start)]
             index.extend(range(*blocks[name]))
         if int(policy.spec["act_dim"]) != n_act:
             raise ValueError(f"{label}: the policy outputs {policy.spec['act_dim']} actions, the "
