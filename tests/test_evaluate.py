@@ -258,3 +258,25 @@ def test_a_policy_file_is_read_once_per_evaluation(tmp_path, monkeypatch):
     assert reads == [str(policy)]
     doc = json.loads((tmp_path / "eval.json").read_text())
     assert list(doc["manoeuvres"]) == ["Q0", "Q2a"] and doc["agent"]["kind"] == "policy"
+
+
+def test_the_precise_hover_policy_sees_its_last_actions_and_beats_the_pid(tmp_path):
+    """`policies/quad-hover-precise.pt` (trained with `env.action_history = 3`): `flightrl eval`
+    rebuilds its observation, action history included, from the file alone, and it holds the
+    hover more precisely than the PID on the same episodes."""
+    import torch
+
+    policy = ROOT / "policies" / "quad-hover-precise.pt"
+    extra = torch.load(policy, weights_only=True)["extra"]
+    assert extra["env"]["action_history"] == 3
+    assert "action_history" in [block[0] for block in extra["obs_layout"]]
+    args = ["--manoeuvre", "hover:duration=10", "--episodes", "3",
+            "--init", "pos=1,att=15,vel=0.3,rates=0.3"]
+    rmse = {}
+    for name, agent in (("policy", ["--policy", str(policy)]), ("pid", ["--controller", "pid"])):
+        assert main(["eval", *agent, *args, "--out", str(tmp_path / name)]) == 0
+        doc = json.loads((tmp_path / name / "eval.json").read_text())
+        (entry,) = doc["manoeuvres"].values()
+        assert entry["aggregate"]["success_rate"] == 1.0
+        rmse[name] = entry["aggregate"]["metrics"]["pos_rmse_m"]["mean"]
+    assert rmse["policy"] < 0.5 * rmse["pid"], rmse
