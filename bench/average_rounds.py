@@ -13,7 +13,6 @@ round's RMSE (m).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 from pathlib import Path
@@ -23,7 +22,8 @@ import torch
 from flightrl.agents.policy_file import load_policy
 from flightrl.agents.weight_average import mean_weights
 from flightrl.training.evaluator import evaluate_actor
-from flightrl.training.offpolicy import resolve_config
+from flightrl.training.loop import at_bar
+from flightrl.training.offpolicy import eval_args, resolve_config
 
 
 def kept_targets(run: Path) -> list[tuple[int, Path]]:
@@ -38,20 +38,16 @@ def replay(run: Path, k: int, rmse: float) -> list[tuple[int, float, float]]:
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     target = {r["step"]: r for r in rows if r.get("kind") == "eval" and r.get("actor") == "target"}
     rounds = kept_targets(run)
-    at = [i for i, (s, _) in enumerate(rounds) if s in target
-          and target[s]["crash_rate"] == 0 and target[s]["pos_rmse_m"] <= rmse]
+    at = [i for i, (s, _) in enumerate(rounds) if s in target and at_bar(target[s], rmse)]
     if not at:
         return []
     bar = at[0]
     weights = [torch.load(p, weights_only=False)["state_dict"] for _, p in rounds]
-    first = load_policy(rounds[0][1])
-    actor, env = first.module, first.extra["env"]
-    t, e = cfg.train, cfg.env
+    actor, args = load_policy(rounds[0][1]).module, eval_args(cfg)
     out = []
     for i in range(bar + 1, len(rounds)):
         actor.load_state_dict(mean_weights(weights[max(bar, i + 1 - k):i + 1]))
-        ev = evaluate_actor(actor, t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft,
-                            t.eval_wind or e.wind, env, dataclasses.asdict(e.init))
+        ev = evaluate_actor(actor, *args)
         out.append((rounds[i][0], ev["pos_rmse_m"], ev["crash_rate"]))
     return out
 

@@ -43,7 +43,7 @@ def profile(sim_hz: float, number: int) -> tuple[dict, int]:
     fdm, n = env.sim.fdm, env.substeps
     state, act = env.sim.state(), [0.0] * env.n_act
     nodes = env._control_nodes
-    hover = [nd.get_double_value() for nd in nodes]  # what a zero action writes
+    hover = env._hover_list  # what a zero action writes
     getters = env.sim._state_getters
 
     def controls():
@@ -78,6 +78,9 @@ def profile(sim_hz: float, number: int) -> tuple[dict, int]:
     return parts, n
 
 
+LISTED = ("action check", "control writes", "state read", "observation and reward terms")
+
+
 def summarise(sim_hz: float, substeps: int, parts: dict) -> dict:
     """The derived rows: the physics' slowdown in the loop, the step's bookkeeping, the wrapper."""
     listed = sum(v for k, v in parts.items() if k in LISTED)
@@ -89,8 +92,6 @@ def summarise(sim_hz: float, substeps: int, parts: dict) -> dict:
     return {"sim_hz": sim_hz, "substeps": substeps, "parts_us": parts, "wrapper_us": wrapper,
             "ratio": parts["physics"] / parts["env step"]}
 
-
-LISTED = ("action check", "control writes", "state read", "observation and reward terms")
 
 
 def main() -> None:

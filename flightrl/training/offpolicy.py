@@ -297,6 +297,16 @@ def eval_score(ev: dict) -> float:
     return 10.0 * ev.get("success_rate", 0.0) - ev.get("pos_rmse_m", 1e9)
 
 
+def eval_args(cfg: TrainConfig) -> tuple:
+    """`evaluate_actor`'s arguments after the actor, for a run's training-time rounds."""
+    t, e = cfg.train, cfg.env
+    settings = policy_env_settings(e)
+    if e.origin_agl is not None:  # a reference that descends needs the training start height
+        settings["origin_agl"] = e.origin_agl
+    return (t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft, t.eval_wind or e.wind,
+            settings, dataclasses.asdict(e.init))
+
+
 class Trainer:
     """One training run: collection, learning, evaluation and checkpoints, as the task of a
     `RunLoop`. `hooks` (`flightrl.training.loop.Hooks`) see every evaluation and can stop the
@@ -344,7 +354,7 @@ class Trainer:
             self._collecting = True
             try:
                 if t.eval_async and "fork" in mp.get_all_start_methods():
-                    self.evaluator = AsyncEvaluator(self.agent.actor_spec(), self._eval_args(),
+                    self.evaluator = AsyncEvaluator(self.agent.actor_spec(), eval_args(self.cfg),
                                                     inherited=self.collector.connections())
                 self._apply_curriculum(step)
                 # A resumed run reseeds its envs from (seed, step): env mid-episode state is not saved.
@@ -471,7 +481,7 @@ class Trainer:
             self.evaluator.submit(step, weights)
             return None
         wall = self.loop.elapsed()
-        evals = fly_round(self.agent.actor_spec(), self._eval_args(), weights)
+        evals = fly_round(self.agent.actor_spec(), eval_args(self.cfg), weights)
         return self._finish_round(step, wall, weights, evals)
 
     def _round_weights(self) -> dict[str, dict]:
@@ -571,15 +581,6 @@ class Trainer:
                 "step": step, "algo": self.cfg.train.algo, "env": policy_env_settings(e),
                 "actor": actor,
                 "eval": {k: v for k, v in (ev or {}).items() if isinstance(v, (int, float))}}
-
-    def _eval_args(self) -> tuple:
-        """`evaluate_actor`'s arguments after the actor."""
-        t, e = self.cfg.train, self.cfg.env
-        settings = policy_env_settings(e)
-        if e.origin_agl is not None:  # a reference that descends needs the training start height
-            settings["origin_agl"] = e.origin_agl
-        return (t.eval_manoeuvre or e.manoeuvre, t.eval_episodes, e.aircraft, t.eval_wind or e.wind,
-                settings, dataclasses.asdict(e.init))
 
     def _log_eval_event(self, step: int, which: str, ev: dict) -> None:
         """The evaluation's result in the run's Rerun event log."""
