@@ -163,8 +163,10 @@ def _evaluate_fn():
 def host_speed(repeats: int = 5) -> dict:
     """This host's speed now, best of `repeats`: raw `fdm.run()` calls/s of the default env's
     model at its physics rate, and ms per update of the default agent on a random batch."""
-    import numpy as np
     import timeit
+
+    import numpy as np
+    import torch
 
     from flightrl.agents.anchor import anchor_spec
     from flightrl.agents.ddpg import DDPG
@@ -172,6 +174,7 @@ def host_speed(repeats: int = 5) -> dict:
     from flightrl.training.offpolicy import resolve_config
 
     cfg = resolve_config()
+    torch.set_num_threads(cfg.train.torch_threads)  # as the trainer
     env = FlightEnv(config=cfg.env)
     env.reset(seed=0)
     fdm = env.sim.fdm

@@ -13,7 +13,7 @@ from flightrl.cli import main
 from flightrl.evaluation.runner import evaluate, evaluate_lockstep
 from flightrl.training import evaluator
 from flightrl.training.evaluator import evaluate_actor
-from flightrl.training.loop import EvalResult, StopAtBar
+from flightrl.training.loop import BarWatch, EvalResult
 from flightrl.training.offpolicy import resolve_config
 
 RUN = """
@@ -180,14 +180,18 @@ def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, mo
     assert resolve_config(str(run / "config.toml")).train.stop_at_bar
 
 
-def test_the_bar_needs_no_crash_and_the_rmse():
-    bar = StopAtBar(0.1, clock=lambda: 7.0)
+@pytest.mark.parametrize("stop", [True, False])
+def test_the_bar_needs_no_crash_and_the_rmse(stop):
+    lines = []
+    bar = BarWatch(0.1, clock=lambda: 7.0, stop=stop, announce=lines.append)
     bar.on_eval(10, EvalResult({}, [{"crash_rate": 0.125, "pos_rmse_m": 0.05},
                                     {"crash_rate": 0.0, "pos_rmse_m": 0.11}]))
-    assert not bar.should_stop()
+    assert not bar.should_stop() and bar.reached is None and lines == []
     bar.on_eval(20, EvalResult({}, [{"crash_rate": 0.0, "pos_rmse_m": 0.2},
                                     {"crash_rate": 0.0, "pos_rmse_m": 0.1}]))
-    assert bar.should_stop() and bar.reached == (20, 7.0)
+    bar.on_eval(30, EvalResult({}, [{"crash_rate": 0.0, "pos_rmse_m": 0.01}]))  # the first counts
+    assert bar.should_stop() == stop and bar.reached == (20, 7.0)
+    assert lines == ["step 20: at the bar (no crash, pos RMSE 0.100 <= 0.1 m), 7.0 s into training"]
 
 
 def test_evaluate_actor_summarises_an_eval_round():
@@ -213,6 +217,9 @@ def test_rounds_after_the_bar_fly_the_mean_of_the_target_rounds(tmp_path, capsys
     run = _train(tmp_path, "avg", steps=2000, workers=1 if background else 0, extra=extra)
     assert [(r["step"], r["actor"]) for r in _evals(run)] == [
         (500, "target"), (1000, "average"), (1500, "average"), (2000, "average")]
+    err = capsys.readouterr().err  # a full run says when it reached the bar, then at the end
+    assert "step 500: at the bar (no crash, pos RMSE" in err
+    assert "at the bar (no crash, pos RMSE <= 100 m) at step 500" in err
     ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
     window = ckpt["average_window"]
     assert len(window) == 2  # the rounds at 1500 and 2000

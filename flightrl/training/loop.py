@@ -19,7 +19,7 @@
 A trainer hands the loop a `Task`: what one iteration, a metrics row, an evaluation and a
 checkpoint are. Anyone else plugs in through `Hooks`: `on_eval(step, result)` after every
 evaluation and `should_stop()` before every iteration (the sweep's trial reporter sends the
-evaluations to Ray Tune and stops a trial at the bar; `StopAtBar` ends a run at the bar).
+evaluations to Ray Tune and stops a trial at the bar; `BarWatch` notes the bar, and can end a run there).
 """
 
 from __future__ import annotations
@@ -285,6 +285,13 @@ class RunLock:
             pass
 
 
+def say(line: str) -> None:
+    """A line on stderr, above the progress bar if one is shown."""
+    from tqdm import tqdm
+
+    tqdm.write(line, file=sys.stderr)
+
+
 def progress_bar(total: int, initial: int, enabled: bool):
     """The tqdm bar of a run, on stderr (disabled: a bar that prints nothing)."""
     from tqdm import tqdm
@@ -326,20 +333,29 @@ class Hooks:
         return False
 
 
-class StopAtBar(Hooks):
-    """Ends the run at the first evaluation where some evaluated policy crashed in no episode
-    and its mean position RMSE is at most `rmse_m` (m); `reached` is (step, wall s) then."""
+class BarWatch(Hooks):
+    """Notes the first evaluation where some evaluated policy crashed in no episode and its mean
+    position RMSE is at most `rmse_m` (m): `reached` is (step, wall s) then, and `announce`
+    (if given) gets a line saying so. With `stop`, the run ends there."""
 
-    def __init__(self, rmse_m: float, clock: Callable[[], float]) -> None:
-        self.rmse_m, self.clock = rmse_m, clock
+    def __init__(self, rmse_m: float, clock: Callable[[], float], stop: bool = True,
+                 announce: Callable[[str], None] | None = None) -> None:
+        self.rmse_m, self.clock, self.stop, self.announce = rmse_m, clock, stop, announce
         self.reached: tuple[int, float] | None = None
 
     def on_eval(self, step: int, result: EvalResult) -> None:
-        if self.reached is None and any(at_bar(c, self.rmse_m) for c in result.candidates):
+        if self.reached is not None:
+            return
+        at = [c for c in result.candidates if at_bar(c, self.rmse_m)]
+        if at:
             self.reached = (step, self.clock())
+            if self.announce is not None:
+                rmse = min(c["pos_rmse_m"] for c in at)
+                self.announce(f"step {step}: at the bar (no crash, pos RMSE {rmse:.3f} <= "
+                              f"{self.rmse_m:g} m), {self.reached[1]:.1f} s into training")
 
     def should_stop(self) -> bool:
-        return self.reached is not None
+        return self.stop and self.reached is not None
 
 
 def at_bar(ev: dict, rmse_m: float) -> bool:

@@ -64,16 +64,17 @@ from flightrl.training.loop import (  # noqa: F401  (MetricsLog: flightrl.traini
     MAX_EVAL_EPISODES,
     MAX_STEPS,
     MAX_TORCH_THREADS,
+    BarWatch,
     Cadence,
     EvalResult,
     Hooks,
     MetricsLog,
     RunLoop,
-    StopAtBar,
     at_bar,
     check_run_name,
     check_settings,
     resolve_run,
+    say,
 )
 from flightrl.training.resources import check_replay_memory
 
@@ -342,9 +343,8 @@ class Trainer:
                           eval_every_s=t.eval_every_s)
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
                      hooks=self.hooks, after_signal=self.after_signal) as loop:
-            bar = StopAtBar(t.bar_rmse, loop.elapsed)
-            if t.stop_at_bar:
-                loop.hooks.append(bar)
+            bar = BarWatch(t.bar_rmse, loop.elapsed, stop=t.stop_at_bar, announce=say)
+            loop.hooks.append(bar)
             self.loop = loop
             if self.resume:  # before the checkpoint is read: a live run's files are not ours
                 loop.lock()
