@@ -13,8 +13,8 @@ env construction and evaluation time are all inside it.
 Each flightrl seed runs `flightrl train --seed S` (nothing else) in its own process; the run is
 stopped with SIGINT once it reaches the bar, or after --budget s (with --full it runs to the
 end, which also gives the final RMSE and the whole run's time). The SB3 baseline is TD3 with
-its defaults on the registered env, evaluated every 10k steps with the same episodes, for the
-same budget. Results: bench/results/time_to_bar.md and time_to_bar.png (learning curves).
+its defaults on the registered env, evaluated every 2k of its steps with the same episodes, for
+the same budget. Results: bench/results/time_to_bar.md and time_to_bar.png (learning curves).
 
 The host's speed is measured at the start and at the end of the sitting (`host_speed`: raw JSBSim
 steps/s and the default agent's update time), so that sittings on a shared machine can be told
@@ -108,8 +108,10 @@ def run_flightrl(seed: int, rmse: float, budget: float, full: bool, logdir: Path
     return res
 
 
-def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 10_000) -> dict:
-    """TD3 with SB3's defaults on flightrl/QuadHover-v0, evaluated by the flightrl protocol."""
+def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 2_000) -> dict:
+    """TD3 with SB3's defaults on flightrl/QuadHover-v0, evaluated by the flightrl protocol every
+    `eval_every` of its env steps (its one env runs ~10x fewer steps/s than the default's 8,
+    so it is evaluated at least twice as often per step as flightrl is)."""
     t0 = time.time()
     import gymnasium as gym
     import numpy as np
@@ -149,7 +151,7 @@ def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 10_000) -> 
     r = state["reached"]
     return {"run": f"sb3-td3-seed{seed}", "seed": seed, "reached": r is not None,
             "wall_s": r[0] if r else None, "step": r[1] if r else None, "curve": curve,
-            "total_s": time.time() - t0}
+            "total_s": time.time() - t0, "steps": model.num_timesteps}
 
 
 def _evaluate_fn():
@@ -285,8 +287,19 @@ def table(results: list[dict], sb3: list[dict], args) -> str:
                          "(the rounds that were flown: with --full, the whole run).")
     for r in sb3:
         lines.append(f"SB3 TD3 seed {r['seed']}: " + (f"{r['wall_s']:.1f} s ({r['step']} steps)"
-                                                    if r["reached"] else f"not reached in {r['total_s']:.0f} s"))
+                                                    if r["reached"] else sb3_not_reached(r)))
     return "\n".join(lines)
+
+
+def sb3_not_reached(r: dict) -> str:
+    """'not reached in N s', with the steps it ran and its best evaluation round."""
+    curve = r["curve"]
+    if not curve:
+        return f"not reached in {r['total_s']:.0f} s ({r.get('steps', '?')} steps, no evaluation round)"
+    best = min(curve, key=lambda c: (c[3], c[2]))  # fewest crashes, then the lowest RMSE
+    return (f"not reached in {r['total_s']:.0f} s ({r.get('steps', '?')} steps, {len(curve)} "
+            f"evaluation round{'s' if len(curve) > 1 else ''}; the best: RMSE {best[2]:.3f} m, crash rate {best[3]:.0%}, at "
+            f"{best[1]} steps)")
 
 
 def main() -> None:
