@@ -252,7 +252,7 @@ def plot(results: list[dict], sb3: list[dict], path: Path, rmse: float,
     ax.set_xlabel("wall-clock from process start, s")
     ax.set_ylabel("eval position RMSE, m (8 episodes)")
     ax.set_title("Hover: learning curves against wall-clock (2 cores)")
-    ax.legend(loc="upper right")
+    ax.legend(loc="lower left")  # the upper right is where a baseline still far from the bar is
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
