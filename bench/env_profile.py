@@ -93,7 +93,6 @@ def summarise(sim_hz: float, substeps: int, parts: dict) -> dict:
             "ratio": parts["physics"] / parts["env step"]}
 
 
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sim-hz", type=float, nargs="+", default=[250.0, 1000.0])

@@ -293,13 +293,14 @@ def table(results: list[dict], sb3: list[dict], args) -> str:
 
 def sb3_not_reached(r: dict) -> str:
     """'not reached in N s', with the steps it ran and its best evaluation round."""
+    head = f"not reached in {r['total_s']:.0f} s ({r.get('steps', '?')} steps"
     curve = r["curve"]
     if not curve:
-        return f"not reached in {r['total_s']:.0f} s ({r.get('steps', '?')} steps, no evaluation round)"
+        return head + ", no evaluation round)"
     best = min(curve, key=lambda c: (c[3], c[2]))  # fewest crashes, then the lowest RMSE
-    return (f"not reached in {r['total_s']:.0f} s ({r.get('steps', '?')} steps, {len(curve)} "
-            f"evaluation round{'s' if len(curve) > 1 else ''}; the best: RMSE {best[2]:.3f} m, crash rate {best[3]:.0%}, at "
-            f"{best[1]} steps)")
+    rounds = f"{len(curve)} evaluation round" + ("s" if len(curve) > 1 else "")
+    return (f"{head}, {rounds}; the best: RMSE {best[2]:.3f} m, crash rate {best[3]:.0%}, "
+            f"at {best[1]} steps)")
 
 
 def main() -> None:

@@ -97,7 +97,7 @@ class _Flyer:
                 raise ValueError(f"{label}: its observation block {name}:{end - start} is not in "
                                  f"the show's env ({policy_file.layout_text(env_layout)})")
             if name in ("prev_action", "action_history"):  # actions, in the env's units
-                prev = [*prev, *range(len(index), len(index) + end - start)]
+                prev.extend(range(len(index), len(index) + end - start))
             index.extend(range(*blocks[name]))
         if int(policy.spec["act_dim"]) != n_act:
             raise ValueError(f"{label}: the policy outputs {policy.spec['act_dim']} actions, the "
@@ -107,7 +107,7 @@ class _Flyer:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         mine = obs[self.index]
-        if len(self.prev):  # the env's last command in this policy's units
+        if len(self.prev):  # the env's past commands in this policy's units
             mine[self.prev] = np.clip(mine[self.prev] / self.scale, -1.0, 1.0)
         return self.scale * np.clip(np.asarray(self.policy(mine), np.float64), -1.0, 1.0)
 
