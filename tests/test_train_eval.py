@@ -180,6 +180,24 @@ def test_until_bar_stops_at_the_first_evaluation_at_the_bar(tmp_path, capsys, mo
     assert resolve_config(str(run / "config.toml")).train.stop_at_bar
 
 
+def test_a_resumed_run_past_the_bar_trains_on_without_announcing_it_again(tmp_path, capsys,
+                                                                          monkeypatch):
+    _scaled_after_first_round(monkeypatch, evaluator)  # every round from step 1000 on is at the bar
+    run = _train(tmp_path, "bar", steps=2000, workers=0, eval_every=500,
+                 extra="eval_online = true\neval_async = false", flags=("--until-bar",))
+    capsys.readouterr()
+    bar = torch.load(run / "checkpoints" / "last.pt", weights_only=False)["bar"]
+    assert bar[0] == 1000 and bar[1] > 0.0  # [step, s into training]
+    # The resumed leg keeps the run's stop_at_bar, but the leg that reached the bar stopped for it.
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "at the bar since step 1000" in err and ": at the bar (no crash" not in err
+    assert "at the bar (no crash, pos RMSE <= 0.1 m) at step 1000, before the resume" in err
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["step"] == 2000 and ckpt["bar"] == bar
+    assert [r["step"] for r in _evals(run)][-2:] == [2000, 2000]  # both actors at the last step
+
+
 @pytest.mark.parametrize("stop", [True, False])
 def test_the_bar_needs_no_crash_and_the_rmse(stop):
     lines = []
@@ -192,6 +210,10 @@ def test_the_bar_needs_no_crash_and_the_rmse(stop):
     bar.on_eval(30, EvalResult({}, [{"crash_rate": 0.0, "pos_rmse_m": 0.01}]))  # the first counts
     assert bar.should_stop() == stop and bar.reached == (20, 7.0)
     assert lines == ["step 20: at the bar (no crash, pos RMSE 0.100 <= 0.1 m), 7.0 s into training"]
+    resumed = BarWatch(0.1, clock=lambda: 1.0, stop=stop, announce=lines.append)
+    resumed.restore(20, 7.0)  # at the bar before the checkpoint it resumed from
+    resumed.on_eval(30, EvalResult({}, [{"crash_rate": 0.0, "pos_rmse_m": 0.01}]))
+    assert not resumed.should_stop() and resumed.reached == (20, 7.0) and len(lines) == 1
 
 
 def test_evaluate_actor_summarises_an_eval_round():

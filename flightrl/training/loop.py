@@ -336,12 +336,20 @@ class Hooks:
 class BarWatch(Hooks):
     """Notes the first evaluation where some evaluated policy crashed in no episode and its mean
     position RMSE is at most `rmse_m` (m): `reached` is (step, wall s) then, and `announce`
-    (if given) gets a line saying so. With `stop`, the run ends there."""
+    (if given) gets a line saying so. With `stop`, the run ends there.
+
+    A resumed run that was at the bar before its checkpoint is told so with `restore`: it does
+    not announce the bar again, and it does not stop for it (the leg that reached it did)."""
 
     def __init__(self, rmse_m: float, clock: Callable[[], float], stop: bool = True,
                  announce: Callable[[str], None] | None = None) -> None:
         self.rmse_m, self.clock, self.stop, self.announce = rmse_m, clock, stop, announce
         self.reached: tuple[int, float] | None = None
+        self.earlier = False  # reached before this process's leg of the run
+
+    def restore(self, step: int, wall_s: float) -> None:
+        """The bar was reached at `step`, `wall_s` s into the leg of the run that reached it."""
+        self.reached, self.earlier = (int(step), float(wall_s)), True
 
     def on_eval(self, step: int, result: EvalResult) -> None:
         if self.reached is not None:
@@ -355,7 +363,7 @@ class BarWatch(Hooks):
                               f"{self.rmse_m:g} m), {self.reached[1]:.1f} s into training")
 
     def should_stop(self) -> bool:
-        return self.stop and self.reached is not None
+        return self.stop and self.reached is not None and not self.earlier
 
 
 def at_bar(ev: dict, rmse_m: float) -> bool:

@@ -335,6 +335,7 @@ class Trainer:
         self._done: list[tuple[int, EvalResult]] = []  # finished rounds not yet polled
         # The target actor's weights at the rounds since its first at the bar (average_rounds).
         self.window = RoundWindow(cfg.train.average_rounds) if cfg.train.average_rounds else None
+        self.bar: BarWatch | None = None  # installed by run()
 
     # ------------------------------------------------------------------------------ set-up
     def run(self) -> dict:
@@ -343,7 +344,7 @@ class Trainer:
                           eval_every_s=t.eval_every_s)
         with RunLoop(self.run_dir, cadence, resume=self.resume, progress=self.progress,
                      hooks=self.hooks, after_signal=self.after_signal) as loop:
-            bar = BarWatch(t.bar_rmse, loop.elapsed, stop=t.stop_at_bar, announce=say)
+            self.bar = bar = BarWatch(t.bar_rmse, loop.elapsed, stop=t.stop_at_bar, announce=say)
             loop.hooks.append(bar)
             self.loop = loop
             if self.resume:  # before the checkpoint is read: a live run's files are not ours
@@ -368,7 +369,7 @@ class Trainer:
             summary = loop.summary(step)
             if bar.reached:
                 summary["bar"] = {"step": bar.reached[0], "wall_s": bar.reached[1],
-                                  "rmse_m": t.bar_rmse}
+                                  "rmse_m": t.bar_rmse, "earlier": bar.earlier}
             return summary
 
     def _set_up(self, loop: RunLoop) -> int:
@@ -634,6 +635,8 @@ class Trainer:
         }
         if self.window is not None:
             ckpt["average_window"] = self.window.state()
+        if self.bar is not None and self.bar.reached is not None:
+            ckpt["bar"] = list(self.bar.reached)
         atomic.torch_save(ckpt, self.ckpt_dir / "last.pt")
         self._sweep_orphan_buffers(buf_name or "")
 
@@ -700,6 +703,13 @@ class Trainer:
             except ValueError as e:
                 raise bad(path, str(e)) from None
             restored += f", the averaging window ({len(self.window)} rounds)"
+        if ckpt.get("bar") is not None:  # absent: saved before the bar
+            bar = ckpt["bar"]
+            if not (isinstance(bar, (list, tuple)) and len(bar) == 2
+                    and all(isinstance(x, (int, float)) and math.isfinite(x) for x in bar)):
+                raise bad(path, f"'bar' must be [step, wall s], got {bar!r}")
+            self.bar.restore(*bar)
+            restored += f"; at the bar since step {int(bar[0])}"
         print(f"restored {restored} from {path} at step {ckpt['step']}", file=sys.stderr)
         return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
 
@@ -734,8 +744,9 @@ def train(config: str | None = None, run: str | None = None, resume: str | None 
     ev = summary["last_eval"]
     if "bar" in summary:
         b = summary["bar"]
-        print(f"at the bar (no crash, pos RMSE <= {b['rmse_m']:g} m) at step {b['step']}, "
-              f"{b['wall_s']:.1f} s into training", file=sys.stderr)
+        when = "before the resume" if b["earlier"] else f"{b['wall_s']:.1f} s into training"
+        print(f"at the bar (no crash, pos RMSE <= {b['rmse_m']:g} m) at step {b['step']}, {when}",
+              file=sys.stderr)
     print(f"{'stopped' if summary['interrupted'] else 'finished'} at step {summary['step']} in "
           f"{summary['wall_s']:.0f} s; last eval: success {ev.get('success_rate', 0):.0%}, "
           f"pos RMSE {ev.get('pos_rmse_m', float('nan')):.3f} m; policy: {run_dir / 'policy.pt'}",
