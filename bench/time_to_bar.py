@@ -13,8 +13,8 @@ env construction and evaluation time are all inside it.
 Each flightrl seed runs `flightrl train --seed S` (nothing else) in its own process; the run is
 stopped with SIGINT once it reaches the bar, or after --budget s (with --full it runs to the
 end, which also gives the final RMSE and the whole run's time). The SB3 baseline is TD3 with
-its defaults on the registered env, evaluated every 2k of its steps with the same episodes, for
-the same budget. Results: bench/results/time_to_bar.md and time_to_bar.png (learning curves).
+its defaults on the registered env, evaluated every 2k of its steps or 10 s, whichever comes
+first, with the same episodes, for the same budget. Results: bench/results/time_to_bar.md and time_to_bar.png (learning curves).
 
 The host's speed is measured at the start and at the end of the sitting (`host_speed`: raw JSBSim
 steps/s and the default agent's update time), so that sittings on a shared machine can be told
@@ -108,10 +108,12 @@ def run_flightrl(seed: int, rmse: float, budget: float, full: bool, logdir: Path
     return res
 
 
-def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 2_000) -> dict:
+def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 2_000,
+            eval_every_s: float = 10.0) -> dict:
     """TD3 with SB3's defaults on flightrl/QuadHover-v0, evaluated by the flightrl protocol every
-    `eval_every` of its env steps (its one env runs ~10x fewer steps/s than the default's 8,
-    so it is evaluated at least twice as often per step as flightrl is)."""
+    `eval_every` of its env steps or `eval_every_s` s of wall-clock since the last round,
+    whichever comes first: its 400x300 networks run ~60 steps/s, so steps alone would give it
+    one round a minute. The rounds' time counts in its budget, as flightrl's does."""
     t0 = time.time()
     import gymnasium as gym
     import numpy as np
@@ -128,11 +130,13 @@ def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 2_000) -> d
     env = gym.make("flightrl/QuadHover-v0")
     model = TD3("MlpPolicy", env, seed=seed, verbose=0, device="cpu")
     curve: list[tuple] = []
-    state = {"reached": None}
+    state = {"reached": None, "last_round": time.time()}
 
     class Eval(BaseCallback):
         def _on_step(self) -> bool:
-            if self.num_timesteps % eval_every:
+            due = (self.num_timesteps % eval_every == 0
+                   or time.time() - state["last_round"] >= eval_every_s)
+            if not due:
                 return time.time() - t0 < budget
             policy = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731
             rec = evaluate(lambda _env: policy, defaults["manoeuvre"], episodes=8, seed=10_000,
@@ -141,6 +145,7 @@ def run_sb3(seed: int, rmse: float, budget: float, eval_every: int = 2_000) -> d
             row = (time.time() - t0, self.num_timesteps, agg["metrics"]["pos_rmse_m"]["mean"],
                    agg["crash_rate"])
             curve.append(row)
+            state["last_round"] = time.time()
             if row[3] == 0.0 and row[2] <= rmse:
                 state["reached"] = row
                 return False
