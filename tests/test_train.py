@@ -423,6 +423,9 @@ CKPT_EDITS = {  # name -> (edit of the checkpoint dict, words of the refusal)
     "negative-updates": (lambda c: c["agent"].__setitem__("n_updates", -1), "n_updates = -1"),
     "buffer-outside": (lambda c: c.__setitem__("buffer_file", "../../outside.npz"), "buffer_file"),
     "nan-best": (lambda c: c.__setitem__("best", float("nan")), "best = nan"),
+    "bar-text": (lambda c: c.__setitem__("bar", "soon"), "bar = 'soon', not [step, s into training]"),
+    "bar-nan-wall": (lambda c: c.__setitem__("bar", [500, float("nan")]), "bar = [500, nan]"),
+    "bar-negative-step": (lambda c: c.__setitem__("bar", [-1, 2.0]), "bar step = -1"),
 }
 
 

@@ -277,6 +277,12 @@ def load_checkpoint(path: Path) -> dict:
         raise bad(path, "buffer_capacity = 0")
     if not isinstance(ckpt["obs_layout"], list):
         raise bad(path, f"obs_layout is {type(ckpt['obs_layout']).__name__}, not a list")
+    if "bar" in ckpt:  # [step, s into training] of the first round at the bar; absent before it
+        bar = ckpt["bar"]
+        if not (isinstance(bar, list) and len(bar) == 2 and check_count(bar[0], "bar step", path) >= 0
+                and not isinstance(bar[1], bool) and isinstance(bar[1], (int, float))
+                and 0.0 <= bar[1] < math.inf):
+            raise bad(path, f"bar = {bar!r}, not [step, s into training]")
     return ckpt
 
 
@@ -703,13 +709,9 @@ class Trainer:
             except ValueError as e:
                 raise bad(path, str(e)) from None
             restored += f", the averaging window ({len(self.window)} rounds)"
-        if ckpt.get("bar") is not None:  # absent: saved before the bar
-            bar = ckpt["bar"]
-            if not (isinstance(bar, (list, tuple)) and len(bar) == 2
-                    and all(isinstance(x, (int, float)) and math.isfinite(x) for x in bar)):
-                raise bad(path, f"'bar' must be [step, wall s], got {bar!r}")
-            self.bar.restore(*bar)
-            restored += f"; at the bar since step {int(bar[0])}"
+        if "bar" in ckpt:  # absent: saved before the bar
+            self.bar.restore(*ckpt["bar"])
+            restored += f"; at the bar since step {ckpt['bar'][0]}"
         print(f"restored {restored} from {path} at step {ckpt['step']}", file=sys.stderr)
         return int(ckpt["step"]), float(ckpt["best"]), int(ckpt["episodes"])
 
