@@ -379,6 +379,18 @@ def test_train_step_follows_the_utd_ratio():
     assert agent.train_step(buf, 130) is None  # nothing more owed
 
 
+def test_train_step_draws_the_late_batch_size_from_its_step_on():
+    agent = DDPG(OBS, ACT, preset("td3", learning_starts=0, batch_size=32, gradient_steps=1.0,
+                                  late_batch_size=96, late_batch_from=10))
+    buf = filled_buffer(agent, 200)
+    drawn, sample = [], buf.sample
+    buf.sample = lambda n, rng: drawn.append(n) or sample(n, rng)
+    for step in range(1, 13):
+        agent.train_step(buf, step)
+    assert drawn == [32] * 9 + [96] * 3  # one update a step; from env step 10 on, 96 samples
+    assert agent.n_updates == 12
+
+
 def test_train_step_updates_priorities():
     agent = DDPG(OBS, ACT, preset("td3", learning_starts=0, batch_size=32, prioritized=True))
     buf = filled_buffer(agent, 100)

@@ -556,6 +556,8 @@ BIG_CONFIGS = [  # (body, words of the error): each was accepted and then crashe
     ("[agent]\nhidden = [4096, 4096, 4096, 4096]\n", "more than 50,000,000"),
     ("[agent]\nbatch_size = 1000000000000\n", "agent.batch_size x agent.gradient_steps x train.envs"),
     ("[agent]\nbatch_size = 100000\ngradient_steps = 100.0\n", "replay samples per iteration"),
+    ("[agent]\nlate_batch_size = 1000000000000\n", "agent.batch_size x agent.gradient_steps x train.envs"),
+    ("[agent]\nlate_batch_size = -1\n", "late_batch_size and late_batch_from must be >= 0"),
     ("[train]\nenvs = 100000\n", "envs must be in 1..256"),
     ("[train]\ntorch_threads = 100000\n", "torch_threads must be in 1..256"),
     ("[train]\neval_episodes = 1000000000000\n", "eval_episodes must be in 1..10,000"),

@@ -79,6 +79,10 @@ class DDPGConfig:
     lr_decay_start: int = 0
     lr_decay_steps: int = 0
     batch_size: int = 256
+    # From env step `late_batch_from` on, each update draws `late_batch_size` samples (0 = off):
+    # a less noisy critic once the policy flies.
+    late_batch_size: int = 0
+    late_batch_from: int = 0
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate: phi' <- (1 - tau) phi' + tau phi
     # The actor target's own rate (0 = tau): fast critic targets carry values back sooner,
@@ -172,6 +176,8 @@ class DDPGConfig:
                 "lr_decay_start and lr_decay_steps must be >= 0 (env steps)",
             ),
             (self.batch_size >= 1, "batch_size must be >= 1"),
+            (self.late_batch_size >= 0 and self.late_batch_from >= 0,
+             "late_batch_size and late_batch_from must be >= 0 (samples, env steps)"),
             (0.0 <= self.gamma < 1.0, "gamma must be in [0, 1)"),
             (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
             (0.0 <= self.actor_tau <= 1.0, "actor_tau must be in [0, 1] (0 = tau)"),
@@ -273,7 +279,8 @@ class LazyMetrics(Mapping):
 
 class UpdateSchedule:
     """``train_step`` for off-policy agents (DDPG here, DQN in `flightrl.agents.dqn`): the agent
-    has ``cfg.gradient_steps``, ``cfg.learning_starts``, ``cfg.batch_size``, ``sample_rng``,
+    has ``cfg.gradient_steps``, ``cfg.learning_starts``, ``cfg.batch_size`` (and optionally
+    ``cfg.late_batch_size`` / ``cfg.late_batch_from``), ``sample_rng``,
     ``update(batch)`` and ``last_td_abs``."""
 
     def train_step(self, buffer: ReplayBuffer, env_steps: int) -> Mapping[str, torch.Tensor] | None:
@@ -285,10 +292,12 @@ class UpdateSchedule:
         Returns the last update's metrics, or None if none ran.
         """
         self.env_step = env_steps
+        late = getattr(self.cfg, "late_batch_size", 0)
+        size = late if late and env_steps >= self.cfg.late_batch_from else self.cfg.batch_size
         owed = math.floor(
             self.cfg.gradient_steps * max(0, env_steps - self.cfg.learning_starts) + 1e-9
         )
-        if len(buffer) < self.cfg.batch_size:  # too little data: skip (no burst later)
+        if len(buffer) < size:  # too little data: skip (no burst later)
             self._sched_updates = owed
             return None
         n = owed - self._sched_updates
@@ -296,11 +305,11 @@ class UpdateSchedule:
             return None
         if buffer.prioritized:  # each draw sees the priorities of the update before it
             for _ in range(n):
-                batch = buffer.sample(self.cfg.batch_size, self.sample_rng)
+                batch = buffer.sample(size, self.sample_rng)
                 metrics = self.update(batch)
                 buffer.update_priorities(batch.indices, self.last_td_abs)
         else:  # one draw and one gather for all n batches
-            for batch in buffer.sample(n * self.cfg.batch_size, self.sample_rng).split(n):
+            for batch in buffer.sample(n * size, self.sample_rng).split(n):
                 metrics = self.update(batch)
         self._sched_updates = owed
         return metrics

@@ -236,7 +236,8 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
         preset = {k: v for k, v in PRESETS[cfg.train.algo].items() if k not in explicit}
         cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **preset))
     cfg.env.validate()
-    samples = cfg.agent.batch_size * max(1, math.ceil(cfg.agent.gradient_steps * cfg.train.envs))
+    batch = max(cfg.agent.batch_size, cfg.agent.late_batch_size)
+    samples = batch * max(1, math.ceil(cfg.agent.gradient_steps * cfg.train.envs))
     if samples > MAX_SAMPLES_PER_STEP:
         raise ValueError(f"agent.batch_size x agent.gradient_steps x train.envs = {samples:,} replay "
                          f"samples per iteration, more than {MAX_SAMPLES_PER_STEP:,}")
@@ -415,8 +416,9 @@ class Trainer:
             capacity = (ckpt or warm[1])["buffer_capacity"]
         if capacity < t.envs:
             raise bad(self.ckpt_dir / "last.pt", f"buffer_capacity {capacity} is below train.envs ({t.envs})")
-        if cfg.agent.batch_size > capacity:
-            raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) must be <= the replay buffer "
+        if max(cfg.agent.batch_size, cfg.agent.late_batch_size) > capacity:
+            raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) and late_batch_size "
+                             f"({cfg.agent.late_batch_size}) must be <= the replay buffer "
                              f"capacity ({capacity}, train.buffer_size or train.steps)")
         check_replay_memory(capacity, obs_dim, act_dim, cfg.agent.prioritized,
                             shared=t.env_workers >= 1 and not cfg.agent.prioritized)
