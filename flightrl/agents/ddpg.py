@@ -132,6 +132,11 @@ class DDPGConfig:
         self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
         self.validate()
 
+    @property
+    def largest_batch(self) -> int:
+        """The most samples one update draws (batch_size, or late_batch_size later)."""
+        return max(self.batch_size, self.late_batch_size)
+
     def validate(self) -> None:
         """Raise ValueError naming the first bad field. Sizes are bounded (the limits are in
         the messages) so that a config is refused before anything is allocated."""

@@ -236,8 +236,7 @@ def resolve_config(path: str | None = None, overrides: dict | None = None,
         preset = {k: v for k, v in PRESETS[cfg.train.algo].items() if k not in explicit}
         cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **preset))
     cfg.env.validate()
-    batch = max(cfg.agent.batch_size, cfg.agent.late_batch_size)
-    samples = batch * max(1, math.ceil(cfg.agent.gradient_steps * cfg.train.envs))
+    samples = cfg.agent.largest_batch * max(1, math.ceil(cfg.agent.gradient_steps * cfg.train.envs))
     if samples > MAX_SAMPLES_PER_STEP:
         raise ValueError(f"agent.batch_size x agent.gradient_steps x train.envs = {samples:,} replay "
                          f"samples per iteration, more than {MAX_SAMPLES_PER_STEP:,}")
@@ -280,9 +279,11 @@ def load_checkpoint(path: Path) -> dict:
         raise bad(path, f"obs_layout is {type(ckpt['obs_layout']).__name__}, not a list")
     if "bar" in ckpt:  # [step, s into training] of the first round at the bar; absent before it
         bar = ckpt["bar"]
-        if not (isinstance(bar, list) and len(bar) == 2 and check_count(bar[0], "bar step", path) >= 0
-                and not isinstance(bar[1], bool) and isinstance(bar[1], (int, float))
-                and 0.0 <= bar[1] < math.inf):
+        shaped = isinstance(bar, list) and len(bar) == 2
+        if shaped:
+            check_count(bar[0], "bar step", path)
+        wall = bar[1] if shaped else None
+        if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not 0.0 <= wall < math.inf:
             raise bad(path, f"bar = {bar!r}, not [step, s into training]")
     return ckpt
 
@@ -416,7 +417,7 @@ class Trainer:
             capacity = (ckpt or warm[1])["buffer_capacity"]
         if capacity < t.envs:
             raise bad(self.ckpt_dir / "last.pt", f"buffer_capacity {capacity} is below train.envs ({t.envs})")
-        if max(cfg.agent.batch_size, cfg.agent.late_batch_size) > capacity:
+        if cfg.agent.largest_batch > capacity:
             raise ValueError(f"agent.batch_size ({cfg.agent.batch_size}) and late_batch_size "
                              f"({cfg.agent.late_batch_size}) must be <= the replay buffer "
                              f"capacity ({capacity}, train.buffer_size or train.steps)")
